@@ -1,0 +1,28 @@
+# Two commands do all set-up: `make demo` (the main job) and `make test` (the test suite).
+# Both create or refresh the local virtual environment in .venv from the project's own files.
+PYTHON ?= python3
+VENV := .venv
+STAMP := $(VENV)/.installed
+
+.PHONY: install demo test bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --upgrade pip
+	# torch is pinned inside pyproject.toml, so this single call cannot pull a CUDA build.
+	$(VENV)/bin/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/eon demo
+
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest -q tests
+
+bench: $(STAMP)
+	$(VENV)/bin/python bench/ops_bench.py
+
+clean:
+	rm -rf $(VENV) runs
