@@ -1,1 +1,32 @@
 """Geometry: the yaw group C_N, rotations, oriented boxes, 3D IoU, NMS and box coding."""
+
+from eon.geometry.boxes import box_corners, points_in_boxes, points_to_box_frame, validate_boxes
+from eon.geometry.group import (
+    group_angles,
+    group_matrices,
+    group_matrices_2d,
+    rotate_boxes_by_element,
+    rotate_points_by_element,
+    rotate_points_yaw,
+    shift_group_axis,
+    wrap_angle,
+    yaw_matrix,
+    yaw_to_bin,
+)
+
+__all__ = [
+    "box_corners",
+    "group_angles",
+    "group_matrices",
+    "group_matrices_2d",
+    "points_in_boxes",
+    "points_to_box_frame",
+    "rotate_boxes_by_element",
+    "rotate_points_by_element",
+    "rotate_points_yaw",
+    "shift_group_axis",
+    "validate_boxes",
+    "wrap_angle",
+    "yaw_matrix",
+    "yaw_to_bin",
+]
