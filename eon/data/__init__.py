@@ -1,0 +1,34 @@
+"""Datasets, the scene schema, per-point labels, transforms and collate.
+
+The embedded default dataset is `ProceduralIndoor` (eon.data.procedural); real-dataset readers
+live in their own modules and build scenes with `make_scene`.
+"""
+
+from eon.data.classes import (
+    PROCEDURAL_MEAN_SIZES,
+    SCAN2CAD_CLASSES,
+    SYMMETRY_FOUR_FOLD,
+    SYMMETRY_INFINITE,
+    SYMMETRY_NONE,
+    SYMMETRY_TWO_FOLD,
+    class_index,
+)
+from eon.data.labels import equivalent_bins, foreground_mask, gather_per_point, point_labels, scene_point_labels
+from eon.data.schema import make_scene, validate_scene
+
+__all__ = [
+    "PROCEDURAL_MEAN_SIZES",
+    "SCAN2CAD_CLASSES",
+    "SYMMETRY_FOUR_FOLD",
+    "SYMMETRY_INFINITE",
+    "SYMMETRY_NONE",
+    "SYMMETRY_TWO_FOLD",
+    "class_index",
+    "equivalent_bins",
+    "foreground_mask",
+    "gather_per_point",
+    "make_scene",
+    "point_labels",
+    "scene_point_labels",
+    "validate_scene",
+]
