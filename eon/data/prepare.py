@@ -1,0 +1,130 @@
+"""`eon prepare scannet`: ScanNetV2 meshes + Scan2CAD boxes -> one compact ``.npz`` per scene.
+
+Each ``<scene>.npz`` holds points float32 [N,3] (mesh vertices, axis aligned when the scan's
+``<scene>.txt`` has an ``axisAlignment``), colors uint8 [N,3], instance int16 [N], boxes float32
+[K,7], labels int64 [K], symmetry int64 [K]. Files are written to a temporary name and renamed,
+so a killed run leaves no half-written scene and a rerun skips the scenes already done. The
+split lists (train/val/test.txt) are copied next to the scenes for `ScanNetScan2CAD`.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from eon.data.scan2cad import ShapeNetClassMap, load_scan2cad_annotations, scan2cad_boxes
+from eon.data.scannet import instance_from_boxes, read_axis_alignment, read_ply_vertices, transform_points
+
+SPLITS = ("train", "val", "test")
+
+
+@dataclass
+class PrepareReport:
+    """What `prepare_scannet` did: scene ids written, already present, failed (id -> reason), ..."""
+
+    written: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+    unannotated: list[str] = field(default_factory=list)  # scans with no Scan2CAD entry
+    missing: list[str] = field(default_factory=list)  # annotated scenes absent from the scans folder
+
+    def summary(self) -> str:
+        lines = [
+            f"{len(self.written)} written, {len(self.skipped)} already done, {len(self.failed)} failed, "
+            f"{len(self.unannotated)} scans without Scan2CAD boxes, {len(self.missing)} annotated scenes not found"
+        ]
+        lines += [f"  failed {scene}: {reason}" for scene, reason in self.failed.items()]
+        return "\n".join(lines)
+
+
+def default_splits_dir() -> Path:
+    """Dataset metadata folder: ``$EON_SPLITS``, else ``<repo>/../shared/data/splits``."""
+    if os.environ.get("EON_SPLITS"):
+        return Path(os.environ["EON_SPLITS"])
+    return Path(__file__).resolve().parents[2].parent / "shared" / "data" / "splits"
+
+
+def find_scans(scans_dir: Path) -> dict[str, Path]:
+    """{scene id: mesh path} for ``<scene>/<scene>_vh_clean_2.ply`` or ``<scene>_vh_clean_2.ply``."""
+    meshes = list(scans_dir.glob("scene*/scene*_vh_clean_2.ply")) + list(scans_dir.glob("scene*_vh_clean_2.ply"))
+    return {p.name[: -len("_vh_clean_2.ply")]: p for p in sorted(meshes)}
+
+
+def prepare_scene(mesh: Path, entry: dict, class_map: ShapeNetClassMap, annotation_source: str) -> dict[str, np.ndarray]:
+    """Arrays of one scene's cache file (see the module docstring)."""
+    xyz, rgb = read_ply_vertices(mesh)
+    if len(xyz) == 0:
+        raise ValueError(f"{mesh}: mesh has no vertices")
+    scene = mesh.name[: -len("_vh_clean_2.ply")]
+    meta = mesh.parent / f"{scene}.txt"
+    align = read_axis_alignment(meta) if meta.exists() else None
+    if align is not None:
+        xyz = transform_points(align, xyz)
+    boxes, labels, symmetry = scan2cad_boxes(entry, class_map, align, annotation_source)
+    boxes = boxes.astype(np.float32)
+    if not np.isfinite(boxes).all() or (boxes[:, 3:6] <= 0).any():
+        raise ValueError(f"{annotation_source} ({scene}): degenerate box (NaN/inf or size <= 0)")
+    return {
+        "points": xyz.astype(np.float32),
+        "colors": rgb if rgb is not None else np.zeros((len(xyz), 3), np.uint8),
+        "instance": instance_from_boxes(xyz, boxes).numpy().astype(np.int16),
+        "boxes": boxes,
+        "labels": labels,
+        "symmetry": symmetry,
+    }
+
+
+def prepare_scannet(scans_dir, scan2cad_file, out_dir, splits_dir=None, progress: bool = True) -> PrepareReport:
+    """Write ``out_dir/<scene>.npz`` for every scan in ``scans_dir`` that Scan2CAD annotates.
+
+    ``scans_dir``: ScanNet ``scans/`` (``<scene>/<scene>_vh_clean_2.ply`` + ``<scene>.txt``).
+    ``scan2cad_file``: Scan2CAD ``full_annotations.json``. ``splits_dir``: metadata folder with
+    ``shapenet_taxonomy.json`` and ``scan2cad/scannetv2_{train,val,test}.txt`` (default:
+    `default_splits_dir`). A scene that cannot be read is reported in ``failed`` and the others
+    go on; scenes already in ``out_dir`` are skipped. Progress goes to stderr.
+    """
+    scans_dir, out_dir = Path(scans_dir), Path(out_dir)
+    splits_dir = Path(splits_dir) if splits_dir is not None else default_splits_dir()
+    if not scans_dir.is_dir():
+        raise ValueError(f"{scans_dir}: ScanNet scans folder does not exist")
+    taxonomy = splits_dir / "shapenet_taxonomy.json"
+    if not taxonomy.exists():
+        raise ValueError(f"{taxonomy}: ShapeNet taxonomy not found (pass splits_dir or set EON_SPLITS)")
+    class_map = ShapeNetClassMap(taxonomy)
+    annotations = load_scan2cad_annotations(scan2cad_file)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    scans = find_scans(scans_dir)
+    report = PrepareReport(
+        unannotated=[s for s in scans if s not in annotations],
+        missing=sorted(s for s in annotations if s not in scans),
+    )
+    todo = [s for s in scans if s in annotations]
+    for i, scene in enumerate(todo):
+        if progress:
+            print(f"\rprepare scannet [{i + 1}/{len(todo)}] {scene}", end="", file=sys.stderr, flush=True)
+        target = out_dir / f"{scene}.npz"
+        if target.exists():
+            report.skipped.append(scene)
+            continue
+        try:
+            arrays = prepare_scene(scans[scene], annotations[scene], class_map, str(scan2cad_file))
+        except ValueError as err:
+            report.failed[scene] = str(err)
+            continue
+        temporary = out_dir / f".{scene}.tmp.npz"
+        np.savez(temporary, **arrays)
+        os.replace(temporary, target)
+        report.written.append(scene)
+    if progress:
+        print(file=sys.stderr)
+
+    for split in SPLITS:
+        source = splits_dir / "scan2cad" / f"scannetv2_{split}.txt"
+        if source.exists():
+            (out_dir / f"{split}.txt").write_text(source.read_text())
+    return report

@@ -1,0 +1,265 @@
+"""ScanNetV2 files: mesh PLY vertices, scan axis alignment, and the 18-class mmdet3d layout.
+
+- `read_ply_vertices`: x, y, z (+ red, green, blue) of the vertex element of a PLY file
+  (binary little/big endian or ascii), plain numpy, no open3d.
+- `read_axis_alignment`: the 4x4 ``axisAlignment`` of a ScanNet ``scene*.txt`` meta file.
+- `ScanNetMMDet3D`: the VoteNet/mmdetection3d 18-class benchmark (``points/*.bin`` float32
+  (N,6) x,y,z,r,g,b in raw scan coordinates + an info ``.pkl`` with axis-aligned boxes
+  [cx,cy,cz,dx,dy,dz] in the axis-aligned frame and the ``axis_align_matrix``). Scenes are in
+  the axis-aligned frame, boxes have yaw 0.
+- `instance_from_boxes`: per-point instance ids from boxes (shared by every real reader).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from eon.data.safe_pickle import load_pickle
+from eon.data.schema import make_scene
+from eon.geometry.boxes import points_in_boxes
+
+# mmdetection3d / VoteNet label order of the 18-class ScanNet detection benchmark
+SCANNET18_CLASSES: tuple[str, ...] = (
+    "cabinet",
+    "bed",
+    "chair",
+    "sofa",
+    "table",
+    "door",
+    "window",
+    "bookshelf",
+    "picture",
+    "counter",
+    "desk",
+    "curtain",
+    "refrigerator",
+    "shower_curtain",
+    "toilet",
+    "sink",
+    "bathtub",
+    "garbage_bin",
+)
+
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
+    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
+    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}  # fmt: skip
+
+
+def read_ply_vertices(path) -> tuple[np.ndarray, np.ndarray | None]:
+    """Vertices of a PLY file -> (xyz float32 [N,3], rgb uint8 [N,3] or None when absent).
+
+    The vertex element must come first (as in every ScanNet mesh) unless the file is ascii.
+    Raises ValueError naming the file for a bad header, missing x/y/z, or truncated data.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read PLY file ({err.strerror or err})") from None
+    end = raw.find(b"end_header")
+    if not raw.startswith(b"ply") or end < 0:
+        raise ValueError(f"{path}: not a PLY file (no 'ply' magic / 'end_header')")
+    header = raw[:end].decode("ascii", errors="replace").splitlines()
+    body_start = raw.index(b"\n", end) + 1
+    fmt, elements = None, []  # elements: [name, count, [(prop name, dtype) or None for lists]]
+    for line in header[1:]:
+        words = line.split()
+        if not words or words[0] in ("comment", "obj_info"):
+            continue
+        if words[0] == "format" and len(words) >= 2:
+            fmt = words[1]
+        elif words[0] == "element" and len(words) == 3:
+            elements.append([words[1], _ply_int(words[2], path), []])
+        elif words[0] == "property" and elements:
+            if words[1] == "list":
+                elements[-1][2].append(None)
+            elif len(words) == 3 and words[1] in _PLY_TYPES:
+                elements[-1][2].append((words[2], _PLY_TYPES[words[1]]))
+            else:
+                raise ValueError(f"{path}: unsupported PLY property line {line!r}")
+        else:
+            raise ValueError(f"{path}: malformed PLY header line {line!r}")
+    names = [e[0] for e in elements]
+    if "vertex" not in names:
+        raise ValueError(f"{path}: PLY header has no 'vertex' element")
+    _, count, props = elements[names.index("vertex")]
+    if None in props:
+        raise ValueError(f"{path}: list properties in the PLY vertex element are not supported")
+    prop_names = [p[0] for p in props]
+    for axis in "xyz":
+        if axis not in prop_names:
+            raise ValueError(f"{path}: PLY vertex element has no '{axis}' property")
+
+    if fmt == "ascii":
+        if names[0] != "vertex":
+            raise ValueError(f"{path}: ascii PLY with elements before 'vertex' is not supported")
+        lines = raw[body_start:].decode("ascii", errors="replace").splitlines()[:count]
+        try:
+            table = np.array([[float(v) for v in ln.split()[: len(props)]] for ln in lines], dtype=np.float64)
+        except ValueError:
+            raise ValueError(f"{path}: non-numeric value in the ascii PLY vertex data") from None
+        if table.shape != (count, len(props)):
+            raise ValueError(f"{path}: truncated PLY: header says {count} vertices, found {len(lines)} rows")
+        columns = {name: table[:, i] for i, name in enumerate(prop_names)}
+    elif fmt in ("binary_little_endian", "binary_big_endian"):
+        if names[0] != "vertex":
+            raise ValueError(f"{path}: binary PLY whose first element is not 'vertex' is not supported")
+        order = "<" if fmt == "binary_little_endian" else ">"
+        dtype = np.dtype([(name, order + t) for name, t in props])
+        needed = count * dtype.itemsize
+        if len(raw) - body_start < needed:
+            raise ValueError(
+                f"{path}: truncated PLY: {count} vertices need {needed} bytes, file has {len(raw) - body_start}"
+            )
+        table = np.frombuffer(raw, dtype=dtype, count=count, offset=body_start)
+        columns = {name: table[name] for name in prop_names}
+    else:
+        raise ValueError(f"{path}: unsupported PLY format {fmt!r}")
+
+    xyz = np.stack([columns[a] for a in "xyz"], axis=1).astype(np.float32)
+    if not np.isfinite(xyz).all():
+        raise ValueError(f"{path}: PLY vertices contain NaN/inf coordinates")
+    rgb = None
+    if all(c in columns for c in ("red", "green", "blue")):
+        rgb = np.stack([columns[c] for c in ("red", "green", "blue")], axis=1).astype(np.uint8)
+    return xyz, rgb
+
+
+def _ply_int(word: str, path: Path) -> int:
+    try:
+        value = int(word)
+    except ValueError:
+        raise ValueError(f"{path}: bad element count {word!r} in PLY header") from None
+    if value < 0:
+        raise ValueError(f"{path}: negative element count {value} in PLY header")
+    return value
+
+
+def read_axis_alignment(path) -> np.ndarray | None:
+    """float64 [4,4] ``axisAlignment`` of a ScanNet ``scene*.txt`` meta file, None if it has none."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read ScanNet meta file ({err.strerror or err})") from None
+    for line in text.splitlines():
+        key, _, value = line.partition("=")
+        if key.strip() == "axisAlignment":
+            try:
+                matrix = np.array([float(v) for v in value.split()], dtype=np.float64)
+            except ValueError:
+                raise ValueError(f"{path}: non-numeric axisAlignment {value.strip()!r}") from None
+            if matrix.shape != (16,) or not np.isfinite(matrix).all():
+                raise ValueError(f"{path}: axisAlignment must be 16 finite numbers, got {value.strip()!r}")
+            return matrix.reshape(4, 4)
+    return None
+
+
+def transform_points(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 rigid transform to points [N,3] (computed in float64, returns points' dtype)."""
+    out = points.astype(np.float64) @ matrix[:3, :3].T + matrix[:3, 3]
+    return out.astype(points.dtype)
+
+
+def instance_from_boxes(points, boxes) -> torch.Tensor:
+    """long [P]: index of the box containing each point, -1 for none.
+
+    A point inside several boxes goes to the smallest one (by volume), the more specific object.
+    """
+    points, boxes = torch.as_tensor(points, dtype=torch.float32), torch.as_tensor(boxes, dtype=torch.float32)
+    if boxes.shape[0] == 0:
+        return torch.full((points.shape[0],), -1, dtype=torch.long)
+    inside = points_in_boxes(points, boxes)  # [P,K]
+    volume = boxes[:, 3:6].prod(-1)
+    cost = torch.where(inside, volume.expand_as(inside), torch.full_like(inside, float("inf"), dtype=volume.dtype))
+    best = cost.argmin(-1)
+    return torch.where(inside.any(-1), best, torch.full_like(best, -1))
+
+
+def read_points_bin(path, num_features: int) -> np.ndarray:
+    """float32 [N, num_features] from a raw ``.bin`` point file; ValueError naming the file if malformed."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read point file ({err.strerror or err})") from None
+    record = 4 * num_features
+    if len(raw) == 0 or len(raw) % record:
+        raise ValueError(
+            f"{path}: size {len(raw)} bytes is not a positive multiple of the {record}-byte record "
+            f"({num_features} float32 per point); truncated or wrong layout"
+        )
+    points = np.frombuffer(raw, dtype=np.float32).reshape(-1, num_features)
+    if not np.isfinite(points).all():
+        raise ValueError(f"{path}: point file contains NaN/inf values")
+    return points
+
+
+def _resolve(data_root: Path, relative: str) -> Path:
+    """mmdet3d info paths are relative to the data root or its ``points/`` folder."""
+    for candidate in (data_root / relative, data_root / "points" / relative):
+        if candidate.exists():
+            return candidate
+    return data_root / relative
+
+
+class ScanNetMMDet3D(Dataset):
+    """The 18-class ScanNet benchmark in mmdetection3d's info-pkl layout.
+
+    Item: a scene (eon.data.schema) in the axis-aligned frame, ``point_features`` = RGB in [0,1]
+    [P,3], gt boxes with yaw 0, labels in `SCANNET18_CLASSES` order, symmetry 0.
+    ``data_root`` defaults to the folder holding ``info_file``.
+    """
+
+    classes = SCANNET18_CLASSES
+
+    def __init__(self, info_file, data_root=None):
+        self.info_file = Path(info_file)
+        self.data_root = Path(data_root) if data_root is not None else self.info_file.parent
+        infos = load_pickle(self.info_file)
+        data_list = infos.get("data_list") if isinstance(infos, dict) else infos
+        if not isinstance(data_list, list):
+            raise ValueError(f"{self.info_file}: expected a dict with a 'data_list' list (mmdet3d v1.x layout)")
+        self.infos = data_list
+
+    def __len__(self) -> int:
+        return len(self.infos)
+
+    def __getitem__(self, index: int):
+        info = self.infos[index]
+        source = f"{self.info_file}[{index}]"
+        try:
+            lidar = info["lidar_points"]
+            path = _resolve(self.data_root, lidar["lidar_path"])
+            num_features = int(lidar.get("num_pts_feats", 6))
+            align = np.asarray(info.get("axis_align_matrix", np.eye(4)), dtype=np.float64)
+            instances = info.get("instances", [])
+            boxes = np.array([inst["bbox_3d"] for inst in instances], dtype=np.float64).reshape(-1, 6)
+            labels = np.array([inst["bbox_label_3d"] for inst in instances], dtype=np.int64)
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"{source}: malformed mmdet3d ScanNet info ({type(err).__name__}: {err})") from None
+        if align.shape != (4, 4) or not np.isfinite(align).all():
+            raise ValueError(f"{source}: axis_align_matrix must be a finite 4x4 matrix")
+        raw = read_points_bin(path, num_features)
+        points = transform_points(align, raw[:, :3])
+        colors = raw[:, 3:6] / 255.0 if num_features >= 6 else np.zeros((len(raw), 0), np.float32)
+        gt = np.concatenate([boxes, np.zeros((len(boxes), 1))], axis=1).astype(np.float32)
+        points_t = torch.from_numpy(points)
+        return make_scene(
+            points_t,
+            torch.from_numpy(colors.astype(np.float32)),
+            instance_from_boxes(points_t, gt),
+            gt,
+            labels,
+            None,
+            scene_index=index,
+            source=f"{source} ({path})",
+            num_classes=len(SCANNET18_CLASSES),
+        )
