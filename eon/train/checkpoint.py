@@ -1,0 +1,87 @@
+"""Training checkpoints: atomic writes, loads with ``torch.load(weights_only=True)``.
+
+A checkpoint is a plain dict of tensors, numbers, strings, lists and dicts (no pickled objects),
+so it loads with ``weights_only=True``. Its keys (written by `eon.train.trainer.Trainer`):
+
+- ``format``: ``"eon.train/1"``
+- ``step``: optimizer steps done; ``epoch``: the epoch in progress; ``batch_in_epoch``: batches of
+  that epoch already done (0 at an epoch boundary)
+- ``model``, ``optimizer``, ``scaler`` (AMP grad scaler or None): ``state_dict()`` s
+- ``train_config``: the `TrainConfig` as a dict; ``world_size``
+- ``seed``: every random stream of the run is re-derived from (seed, step / epoch, index, rank),
+  so together with ``step`` this is the complete RNG state of the run (see trainer.py).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+
+FORMAT = "eon.train/1"
+REQUIRED_KEYS = ("format", "step", "epoch", "batch_in_epoch", "model", "optimizer")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is missing, unreadable, or not an EON training checkpoint."""
+
+
+def save_checkpoint(path: str | os.PathLike, state: dict) -> Path:
+    """Write ``state`` to ``path`` atomically and return the path.
+
+    The bytes go to a temporary file in the same directory which then replaces ``path``
+    (``os.replace``), so a crash during the save leaves the previous checkpoint intact.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(state, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(path.parent)
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
+    """Load a checkpoint written by `save_checkpoint` (``weights_only=True``).
+
+    Raises `CheckpointError` naming the file when it is missing, truncated, or lacks keys.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path}: no such file")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # truncated file, foreign pickle, ...
+        raise CheckpointError(f"checkpoint {path}: cannot be read ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(state, dict):
+        raise CheckpointError(f"checkpoint {path}: expected a dict, got {type(state).__name__}")
+    missing = [k for k in REQUIRED_KEYS if k not in state]
+    if missing:
+        raise CheckpointError(f"checkpoint {path}: missing keys {missing}")
+    if state["format"] != FORMAT:
+        raise CheckpointError(f"checkpoint {path}: format {state['format']!r}, expected {FORMAT!r}")
+    return state
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Make the rename durable (best effort: not every filesystem allows fsync on a directory)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
