@@ -202,7 +202,7 @@ def read_points_bin(path, num_features: int) -> np.ndarray:
     return points
 
 
-def _resolve(data_root: Path, relative: str) -> Path:
+def resolve_info_path(data_root: Path, relative: str) -> Path:
     """mmdet3d info paths are relative to the data root or its ``points/`` folder."""
     for candidate in (data_root / relative, data_root / "points" / relative):
         if candidate.exists():
@@ -237,7 +237,7 @@ class ScanNetMMDet3D(Dataset):
         source = f"{self.info_file}[{index}]"
         try:
             lidar = info["lidar_points"]
-            path = _resolve(self.data_root, lidar["lidar_path"])
+            path = resolve_info_path(self.data_root, lidar["lidar_path"])
             num_features = int(lidar.get("num_pts_feats", 6))
             align = np.asarray(info.get("axis_align_matrix", np.eye(4)), dtype=np.float64)
             instances = info.get("instances", [])

@@ -1,0 +1,273 @@
+"""KITTI object detection: velodyne scans, label_2 objects and calib, in the native layout.
+
+Frames (KITTI devkit): lidar x forward, y left, z up; rectified camera x right, y down, z
+forward, ``p_rect = R0_rect Tr_velo_to_cam p_velo``. A label gives h, w, l, the bottom-face
+centre (x, y, z) and ``rotation_y`` about the camera y axis; the object's length axis in the
+camera is ``(cos ry, 0, -sin ry)`` (the devkit's corners use ``R_y(ry)``).
+
+Our lidar box: centre = the box centre (bottom centre moved up by h/2) mapped to the lidar
+frame, ``(dx, dy, dz) = (l, w, h)``, yaw = heading of the length axis mapped to the lidar
+frame and projected on its ground plane. With an ideal calib this is ``-ry - pi/2``; with the
+real (slightly tilted) calib the inverse `lidar_to_camera_boxes` solves the same projection in
+closed form, so camera -> lidar -> camera is exact up to float64 rounding.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from eon.data.scannet import instance_from_boxes, read_points_bin
+from eon.data.schema import make_scene
+
+KITTI_CLASSES: tuple[str, ...] = ("Car", "Pedestrian", "Cyclist")
+DIFFICULTY_NAMES: tuple[str, ...] = ("easy", "moderate", "hard")  # index; -1 = unknown
+# (minimum 2D box height px, maximum occlusion level, maximum truncation), KITTI devkit
+_DIFFICULTY_RULES = ((40.0, 0, 0.15), (25.0, 1, 0.30), (25.0, 2, 0.50))
+
+
+@dataclass
+class KittiCalib:
+    """P2 [3,4] (left colour camera projection), R0_rect [3,3], Tr_velo_to_cam [3,4], float64."""
+
+    P2: np.ndarray
+    R0_rect: np.ndarray
+    Tr_velo_to_cam: np.ndarray
+
+    @property
+    def velo_to_rect(self) -> np.ndarray:
+        """[4,4] lidar -> rectified camera."""
+        r0, tr = np.eye(4), np.eye(4)
+        r0[:3, :3], tr[:3, :] = self.R0_rect, self.Tr_velo_to_cam
+        return r0 @ tr
+
+    @property
+    def rect_to_velo(self) -> np.ndarray:
+        """[4,4] rectified camera -> lidar."""
+        return np.linalg.inv(self.velo_to_rect)
+
+
+@dataclass
+class KittiObjects:
+    """The objects of one label_2 file (every type, DontCare included), camera frame, float64."""
+
+    types: list[str]
+    truncated: np.ndarray  # [K]
+    occluded: np.ndarray  # [K] int64, 0-3
+    alpha: np.ndarray  # [K]
+    bbox2d: np.ndarray  # [K,4] left, top, right, bottom (px)
+    dims_hwl: np.ndarray  # [K,3] height, width, length (m)
+    location: np.ndarray  # [K,3] bottom-face centre, rectified camera frame
+    rotation_y: np.ndarray  # [K]
+
+
+def read_velodyne(path) -> np.ndarray:
+    """float32 [N,4] x, y, z, reflectance; ValueError naming the file if its size is not N*16 bytes."""
+    return read_points_bin(path, 4)
+
+
+_CALIB_KEYS = {"P2": ("P2",), "R0_rect": ("R0_rect", "R_rect"), "Tr_velo_to_cam": ("Tr_velo_to_cam", "Tr_velo_cam")}
+
+
+def read_calib(path) -> KittiCalib:
+    """Parse a KITTI ``calib/*.txt``; ValueError naming the file and the missing/bad key."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read KITTI calib file ({err.strerror or err})") from None
+    values = {}
+    for line in text.splitlines():
+        key, sep, rest = line.partition(":")
+        if sep:
+            values[key.strip()] = rest.split()
+    out = {}
+    for name, aliases in _CALIB_KEYS.items():
+        key = next((a for a in aliases if a in values), None)
+        if key is None:
+            raise ValueError(f"{path}: KITTI calib has no {name} entry")
+        size = 9 if name == "R0_rect" else 12
+        try:
+            matrix = np.array([float(v) for v in values[key]], dtype=np.float64)
+        except ValueError:
+            raise ValueError(f"{path}: non-numeric value in calib entry {key}") from None
+        if matrix.shape != (size,) or not np.isfinite(matrix).all():
+            raise ValueError(f"{path}: calib entry {key} must be {size} finite numbers, got {len(matrix)}")
+        out[name] = matrix.reshape(3, 3) if size == 9 else matrix.reshape(3, 4)
+    return KittiCalib(**out)
+
+
+def read_label(path) -> KittiObjects:
+    """Parse a KITTI ``label_2/*.txt`` (15 fields per object, a 16th score is ignored)."""
+    path = Path(path)
+    try:
+        lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read KITTI label file ({err.strerror or err})") from None
+    types, numbers = [], []
+    for number, line in enumerate(lines, 1):
+        fields = line.split()
+        if len(fields) not in (15, 16):
+            raise ValueError(f"{path}:{number}: expected 15 fields per object, got {len(fields)}")
+        try:
+            row = [float(v) for v in fields[1:15]]
+        except ValueError:
+            raise ValueError(f"{path}:{number}: non-numeric field in {line!r}") from None
+        if not np.isfinite(row).all():
+            raise ValueError(f"{path}:{number}: NaN/inf field in {line!r}")
+        types.append(fields[0])
+        numbers.append(row)
+    table = np.array(numbers, dtype=np.float64).reshape(-1, 14)
+    return KittiObjects(
+        types=types,
+        truncated=table[:, 0],
+        occluded=table[:, 1].astype(np.int64),
+        alpha=table[:, 2],
+        bbox2d=table[:, 3:7],
+        dims_hwl=table[:, 7:10],
+        location=table[:, 10:13],
+        rotation_y=table[:, 13],
+    )
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return np.remainder(angle + np.pi, 2 * np.pi) - np.pi
+
+
+def camera_to_lidar_boxes(location, dims_hwl, rotation_y, calib: KittiCalib) -> np.ndarray:
+    """KITTI camera boxes (location [K,3] bottom centre, dims [K,3] h,w,l, rotation_y [K]) -> lidar boxes [K,7]."""
+    location, dims = np.asarray(location, np.float64).reshape(-1, 3), np.asarray(dims_hwl, np.float64).reshape(-1, 3)
+    ry = np.asarray(rotation_y, np.float64).reshape(-1)
+    h, w, l = dims[:, 0], dims[:, 1], dims[:, 2]
+    to_velo = calib.rect_to_velo
+    centre_rect = location - np.stack([np.zeros_like(h), h / 2, np.zeros_like(h)], axis=1)  # camera y is down
+    centre = centre_rect @ to_velo[:3, :3].T + to_velo[:3, 3]
+    a, b = to_velo[:3, 0], to_velo[:3, 2]  # lidar images of camera x and camera z
+    heading = np.cos(ry)[:, None] * a - np.sin(ry)[:, None] * b  # the length axis in the lidar frame
+    yaw = np.arctan2(heading[:, 1], heading[:, 0])
+    return np.concatenate([centre, np.stack([l, w, h, _wrap(yaw)], axis=1)], axis=1)
+
+
+def lidar_to_camera_boxes(boxes, calib: KittiCalib) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inverse of `camera_to_lidar_boxes`: lidar boxes [K,7] -> (location [K,3], dims h,w,l [K,3], rotation_y [K])."""
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 7)
+    to_rect, to_velo = calib.velo_to_rect, calib.rect_to_velo
+    l, w, h, yaw = boxes[:, 3], boxes[:, 4], boxes[:, 5], boxes[:, 6]
+    centre_rect = boxes[:, :3] @ to_rect[:3, :3].T + to_rect[:3, 3]
+    location = centre_rect + np.stack([np.zeros_like(h), h / 2, np.zeros_like(h)], axis=1)
+    # find ry with (cos ry * a - sin ry * b) parallel, on the ground plane, to u = (cos yaw, sin yaw)
+    a, b = to_velo[:3, 0], to_velo[:3, 2]
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    a_cross, b_cross = a[1] * cy - a[0] * sy, b[1] * cy - b[0] * sy
+    ry = np.arctan2(a_cross, b_cross)
+    along = np.cos(ry) * (a[0] * cy + a[1] * sy) - np.sin(ry) * (b[0] * cy + b[1] * sy)
+    ry = np.where(along < 0, ry + np.pi, ry)
+    return location, np.stack([h, w, l], axis=1), _wrap(ry)
+
+
+def difficulty(objects: KittiObjects) -> np.ndarray:
+    """int64 [K]: 0 easy, 1 moderate, 2 hard, -1 unknown or DontCare (KITTI rules on 2D height, occlusion, truncation)."""
+    height = objects.bbox2d[:, 3] - objects.bbox2d[:, 1]
+    level = np.full(len(objects.types), -1, dtype=np.int64)
+    for index in reversed(range(len(_DIFFICULTY_RULES))):  # hardest first, easier levels overwrite
+        min_height, max_occlusion, max_truncation = _DIFFICULTY_RULES[index]
+        ok = (height >= min_height) & (objects.occluded <= max_occlusion) & (objects.truncated <= max_truncation)
+        level[ok] = index
+    level[np.array([t == "DontCare" for t in objects.types], dtype=bool)] = -1
+    return level
+
+
+def fov_mask(points: np.ndarray, calib: KittiCalib, image_shape=(375, 1242)) -> np.ndarray:
+    """bool [N]: lidar points [N,>=3] in front of the camera that project inside the P2 image (H, W)."""
+    rect = points[:, :3].astype(np.float64) @ calib.velo_to_rect[:3, :3].T + calib.velo_to_rect[:3, 3]
+    uvw = rect @ calib.P2[:, :3].T + calib.P2[:, 3]
+    depth = uvw[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u, v = uvw[:, 0] / depth, uvw[:, 1] / depth
+    height, width = image_shape
+    return (depth > 0) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+
+
+@dataclass
+class KittiFrame:
+    """Everything of one frame: raw objects, their lidar boxes and difficulty, DontCare regions."""
+
+    frame: str
+    objects: KittiObjects
+    lidar_boxes: np.ndarray  # [K,7] for every object (DontCare rows are meaningless)
+    difficulty: np.ndarray  # [K]
+    dontcare_bbox2d: np.ndarray  # [D,4] ignore regions in the image
+
+
+class KittiDataset(Dataset):
+    """KITTI ``<root>/<split>/{velodyne,label_2,calib}`` -> scenes in the lidar frame.
+
+    Item: a scene (eon.data.schema) with ``point_features`` = reflectance [P,1] and gt = the
+    Car / Pedestrian / Cyclist objects (labels in `KITTI_CLASSES` order, symmetry 0). Other
+    types (Van, Person_sitting, Misc, ...) and DontCare regions are in `frame_annotations`, for
+    the evaluation's ignore rules. ``frames``: ids to use (default: every velodyne file).
+    ``fov_crop``: keep only points that project into the camera image of size ``image_shape``.
+    """
+
+    classes = KITTI_CLASSES
+
+    def __init__(self, root, split: str = "training", frames=None, fov_crop: bool = False, image_shape=(375, 1242)):
+        self.dir = Path(root) / split
+        if not (self.dir / "velodyne").is_dir():
+            raise ValueError(f"{self.dir / 'velodyne'}: KITTI velodyne folder does not exist")
+        self.frames = list(frames) if frames is not None else sorted(p.stem for p in (self.dir / "velodyne").glob("*.bin"))
+        self.fov_crop, self.image_shape = fov_crop, tuple(image_shape)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def calib(self, index: int) -> KittiCalib:
+        return read_calib(self.dir / "calib" / f"{self.frames[index]}.txt")
+
+    def frame_annotations(self, index: int, calib: KittiCalib | None = None) -> KittiFrame:
+        frame = self.frames[index]
+        label_file = self.dir / "label_2" / f"{frame}.txt"
+        objects = read_label(label_file) if label_file.exists() else read_label_empty()
+        calib = calib if calib is not None else self.calib(index)
+        cared = np.array([t != "DontCare" for t in objects.types], dtype=bool)
+        return KittiFrame(
+            frame=frame,
+            objects=objects,
+            lidar_boxes=camera_to_lidar_boxes(objects.location, objects.dims_hwl, objects.rotation_y, calib),
+            difficulty=difficulty(objects),
+            dontcare_bbox2d=objects.bbox2d[~cared],
+        )
+
+    def __getitem__(self, index: int):
+        frame = self.frames[index]
+        calib = self.calib(index)
+        velodyne = self.dir / "velodyne" / f"{frame}.bin"
+        points = read_velodyne(velodyne)
+        if self.fov_crop:
+            points = points[fov_mask(points, calib, self.image_shape)]
+        annotations = self.frame_annotations(index, calib)
+        keep = [i for i, t in enumerate(annotations.objects.types) if t in KITTI_CLASSES]
+        boxes = torch.from_numpy(annotations.lidar_boxes[keep].astype(np.float32))
+        labels = torch.tensor([KITTI_CLASSES.index(annotations.objects.types[i]) for i in keep], dtype=torch.long)
+        xyz = torch.from_numpy(np.ascontiguousarray(points[:, :3]))
+        return make_scene(
+            xyz,
+            torch.from_numpy(np.ascontiguousarray(points[:, 3:4])),
+            instance_from_boxes(xyz, boxes),
+            boxes,
+            labels,
+            None,
+            scene_index=index,
+            source=str(velodyne),
+            num_classes=len(KITTI_CLASSES),
+        )
+
+
+def read_label_empty() -> KittiObjects:
+    """No objects (a testing frame without label_2)."""
+    z = np.zeros((0,))
+    return KittiObjects([], z, z.astype(np.int64), z, np.zeros((0, 4)), np.zeros((0, 3)), np.zeros((0, 3)), z)
