@@ -1,0 +1,24 @@
+"""Batched index gather (grouping)."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def gather(x: Tensor, idx: Tensor) -> Tensor:
+    """Batched gather along the point axis: x [B,P,*F], idx long [B,*I] -> [B,*I,*F].
+
+    ``out[b, i...] = x[b, idx[b, i...]]``; for grouping, ``gather(features, ball_idx)`` gives
+    [B,S,k,*F]. Differentiable w.r.t. ``x``.
+    """
+    if x.dim() < 2:
+        raise ValueError(f"gather: x must have shape [B,P,*F], got {tuple(x.shape)}")
+    if idx.dtype != torch.long or idx.dim() < 1 or idx.shape[0] != x.shape[0]:
+        raise ValueError(f"gather: idx must be a long tensor [B,*I] with B={x.shape[0]}, "
+                         f"got {idx.dtype} {tuple(idx.shape)}")
+    if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= x.shape[1]):
+        raise ValueError(f"gather: indices must lie in [0, {x.shape[1]}), got range "
+                         f"[{int(idx.min())}, {int(idx.max())}]")
+    rows = torch.arange(x.shape[0], device=x.device).view(-1, *([1] * (idx.dim() - 1)))
+    return x[rows, idx]
