@@ -241,6 +241,7 @@ class Trainer:
         self.epoch = 0  # epoch in progress
         self.batch_in_epoch = 0  # batches of that epoch done
         self._stop_signal: int | None = None
+        self._boundary_buffers: list[torch.Tensor] | None = None  # during a step: buffers before it
         self._telemetry_failed: set[str] = set()
 
     # ------------------------------------------------------------------ paths
@@ -279,7 +280,11 @@ class Trainer:
                 if self._train_epoch(max_steps):
                     break
         except KeyboardInterrupt:
-            self._save_last()  # state is at the last completed step
+            if self._boundary_buffers is not None:
+                # interrupted mid-step: the forward pass already moved the batch-norm statistics
+                for buffer, saved in zip(self.net.buffers(), self._boundary_buffers):
+                    buffer.copy_(saved)
+            self._save_last()  # the state after the last completed step
             raise
         finally:
             self._restore_signal_handlers(previous_handlers)
@@ -311,7 +316,9 @@ class Trainer:
         tick, scenes = time.perf_counter(), 0
         for batch in loader:
             seed_everything(derive_seed(cfg.seed, "step", self.step, self.dist.rank))
+            self._boundary_buffers = [b.detach().clone() for b in self.net.buffers()]  # small (BN stats)
             losses = self._train_step(batch)
+            self._boundary_buffers = None
             self.step += 1
             self.batch_in_epoch += 1
             scenes += batch.batch_size[0] if isinstance(batch, TensorDictBase) else cfg.batch_size

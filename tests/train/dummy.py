@@ -91,3 +91,34 @@ def collate(scenes, max_objects: int = MAX_OBJECTS) -> TensorDict:
                                "instance": s["instance"], "gt": gt, "scene_index": s["scene_index"]},
                               batch_size=[]))
     return torch.stack(out)
+
+
+def main() -> None:
+    """``python tests/train/dummy.py RUN_DIR EPOCHS DELAY_S``: a slow fresh run (to be killed)."""
+    import sys
+    import time
+
+    from eon.train import TrainConfig, Trainer
+
+    run_dir, epochs, delay = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+
+    class Slow(TinyScenes):
+        def __getitem__(self, index):
+            time.sleep(delay)
+            return super().__getitem__(index)
+
+    torch.manual_seed(0)
+    trainer = Trainer(make_model(), TinyLoss(), Slow(10), collate, tiny_config(epochs=epochs), run_dir)
+    trainer.fit()
+
+
+def tiny_config(**overrides):
+    from eon.train import TrainConfig
+
+    values = dict(epochs=3, batch_size=4, log_every=1, lr_decay_epochs=(1, 2), bn_momentum_step=1)
+    values.update(overrides)
+    return TrainConfig(**values)
+
+
+if __name__ == "__main__":
+    main()
