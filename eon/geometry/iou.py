@@ -68,14 +68,14 @@ def _pairwise(a: Tensor, b: Tensor, pair_fn, use_height: bool) -> Tensor:
     b_all = b[..., None, :, :]  # [...,1,M,7]
     for start in range(0, a.shape[-2], rows):
         a_chunk = a[..., start : start + rows, None, :]  # [...,n,1,7]
-        a_pairs, b_pairs = torch.broadcast_tensors(a_chunk, b_all)  # [...,n,M,7] views
-        mask = _may_intersect(a_pairs, b_pairs, use_height)
+        mask = _may_intersect(a_chunk, b_all, use_height)  # [...,n,M]
+        a_pairs, b_pairs = torch.broadcast_tensors(a_chunk, b_all)  # [...,n,M,7] views, no copy
         out[..., start : start + rows, :][mask] = pair_fn(a_pairs[mask], b_pairs[mask])
     return out
 
 
 def _may_intersect(a: Tensor, b: Tensor, use_height: bool) -> Tensor:
-    """bool [...]: the bird's-eye bounding circles (and the height intervals) of a and b overlap."""
+    """Broadcast a [...,7] against b [...,7] -> bool [...]: the bird's-eye bounding circles (and the height intervals) of a and b overlap."""
     radius = 0.5 * (a[..., 3:5].norm(dim=-1) + b[..., 3:5].norm(dim=-1))
     close = (a[..., :2] - b[..., :2]).square().sum(dim=-1) <= (radius * (1 + 1e-3)).square()
     if not use_height:
@@ -85,8 +85,9 @@ def _may_intersect(a: Tensor, b: Tensor, use_height: bool) -> Tensor:
 
 def _intersection_volume(a: Tensor, b: Tensor) -> Tensor:
     """Broadcast a [...,7] against b [...,7] -> intersection volume [...]."""
-    top = torch.minimum(a[..., 2] + 0.5 * a[..., 5], b[..., 2] + 0.5 * b[..., 5])
-    bottom = torch.maximum(a[..., 2] - 0.5 * a[..., 5], b[..., 2] - 0.5 * b[..., 5])
+    dz = b[..., 2] - a[..., 2]  # heights relative to a's center, like the bird's-eye part
+    top = torch.minimum(0.5 * a[..., 5], dz + 0.5 * b[..., 5])
+    bottom = torch.maximum(-0.5 * a[..., 5], dz - 0.5 * b[..., 5])
     return _intersection_area(a, b) * (top - bottom).clamp_min(0.0)
 
 
