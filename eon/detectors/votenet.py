@@ -1,0 +1,97 @@
+"""The VoteNet family as one TensorDict graph: every variant is the same sequence of named stages
+with different stages plugged in.
+
+    seeds -> suspension -> voting -> aggregation -> proposal -> resumption -> postprocess
+
+| detector          | seeds (backbone)         | suspension            | region orientation |
+|-------------------|--------------------------|-----------------------|--------------------|
+| votenet           | plain (G = 1)            | InvariantPooling      | none (scene frame) |
+| eon_votenet       | equivariant over C_N     | Suspension            | mode of seeds' g~  |
+| ion_votenet       | equivariant over C_N     | InvariantPooling      | none               |
+
+With N = 1 `eon_votenet` computes exactly VoteNet's function (the suspension of a single branch
+is the identity and every rotation is the identity) plus a foreground head.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictSequential
+from torch import Tensor
+
+from eon.detectors.config import DetectorConfig, LossConfig
+from eon.geometry.box_coder import BoxCoder
+from eon.losses import DetectionLoss, SeedLoss, VoteNetLoss
+from eon.modules import (
+    InvariantPooling,
+    PostProcess,
+    Proposal,
+    ProposalHead,
+    Resumption,
+    SeedExtraction,
+    Suspension,
+    VoteAggregation,
+    Voting,
+)
+from eon.nn.backbones import KPConvBackbone, PointNet2Backbone
+
+
+def build_backbone(config: DetectorConfig):
+    n = config.num_rotations
+    if config.backbone == "kpconv":
+        c = config.kpconv
+        return KPConvBackbone(
+            config.input_features, num_rotations=n, npoints=c.npoints, radii=c.radii, nsamples=c.nsamples,
+            channels=c.channels, fp_channels=c.fp_channels, num_seeds=c.num_seeds,
+        )
+    c = config.pointnet2
+    return PointNet2Backbone(
+        config.input_features, num_rotations=n, npoints=c.npoints, radii=c.radii, nsamples=c.nsamples,
+        sa_channels=c.sa_channels, fp_channels=c.fp_channels,
+    )
+
+
+def build_detector(config: DetectorConfig, mean_sizes: Tensor) -> TensorDictSequential:
+    """The detector graph for ``config``; ``mean_sizes`` [num_classes,3] anchors the size coding."""
+    mean_sizes = torch.as_tensor(mean_sizes, dtype=torch.float32)
+    if mean_sizes.shape != (config.num_classes, 3):
+        raise ValueError(f"mean_sizes must be [{config.num_classes},3] (one row per class), got {list(mean_sizes.shape)}")
+    if config.detector in ("pre_eon_votenet", "full_eon_votenet", "votenet_nocs"):
+        raise NotImplementedError(f"detector {config.detector!r} is not built yet")
+    n = config.num_rotations
+    channels = config.seed_channels
+    box_coder = BoxCoder(config.num_heading_bins, mean_sizes)
+    uses_suspension = config.detector == "eon_votenet"
+
+    stages = {"seeds": SeedExtraction(build_backbone(config))}
+    if uses_suspension:
+        stages["suspension"] = Suspension(
+            channels, n, mode=config.suspension, oracle_orientation=config.oracle_orientation,
+            oracle_segmentation=config.oracle_segmentation, hidden=config.seed_head_channels,
+        )
+    else:
+        stages["suspension"] = InvariantPooling()
+    stages["voting"] = Voting(channels, n)
+    stages["aggregation"] = VoteAggregation(
+        channels, config.num_proposals, n, radius=config.aggregation_radius, num_samples=config.aggregation_samples,
+        mlp=config.aggregation_channels, sampling=config.vote_sampling, use_orientation=uses_suspension,
+    )
+    stages["proposal"] = Proposal(
+        ProposalHead(config.aggregation_channels[-1], config.num_classes, config.num_heading_bins, config.num_classes)
+    )
+    stages["resumption"] = Resumption(box_coder, n)
+    stages["postprocess"] = PostProcess(config.conf_threshold, config.nms_iou, config.per_class_proposals)
+    return TensorDictSequential(stages)
+
+
+def build_loss(config: DetectorConfig, loss: LossConfig, detector: TensorDictSequential) -> DetectionLoss:
+    """The training loss of a detector built by `build_detector` (shares its box coder)."""
+    box_coder = detector["resumption"].box_coder
+    detection = VoteNetLoss(
+        box_coder, config.num_rotations, near_threshold=loss.near_threshold, far_threshold=loss.far_threshold,
+        objectness_weight=loss.objectness_weight, semantic_weight=loss.semantic_weight,
+    )
+    seed = None
+    if isinstance(detector["suspension"], Suspension):
+        seed = SeedLoss(config.num_rotations, loss.background_weight, loss.foreground_weight)
+    return DetectionLoss(detection, seed, seed_weight=loss.seed_weight, scale=loss.scale)

@@ -1,0 +1,5 @@
+"""Losses as TensorDict modules writing scalars under ("loss", name)."""
+
+from eon.losses.detection import DetectionLoss, SeedLoss, VoteNetLoss
+
+__all__ = ["VoteNetLoss", "SeedLoss", "DetectionLoss"]

@@ -1,0 +1,121 @@
+"""Vote aggregation: regions of votes summarised by a PointNet in the region frame.
+
+Region centres are picked by FPS on the votes (``sampling="vote_fps"``, VoteNet's default) or on
+the seeds (``"seed_fps"``); members are the votes within ``radius`` (ball query, reference
+semantics). The region orientation h~ is the mode of the members' orientations g~ over the
+foreground members (all members when none is foreground), ties broken by the members' summed
+orientation probabilities; member offsets are expressed in the region frame (rotated by h~^-1)
+before the shared MLP and max-pool, so region features are invariant. With orientation 0
+everywhere (VoteNet, ION) this is VoteNet's vote aggregation.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import Tensor, nn
+
+from eon.geometry.group import group_matrices
+from eon.modules.voting import rotate_by_matrices
+from eon.nn.mlp import SharedMLP
+from eon.ops import ball_query, farthest_point_sample, gather
+
+
+def region_orientation_mode(
+    member_orientation: Tensor, member_weight: Tensor, member_probs: Tensor, num_rotations: int
+) -> Tensor:
+    """Mode orientation of each region.
+
+    member_orientation long [B,R,k] (g~ of each member), member_weight bool [B,R,k] (members that
+    vote: valid foreground members), member_probs [B,R,k,G] (softmax of the members' orientation
+    logits). Returns long [B,R]: the bin with the most weighted members, ties broken by the larger
+    summed probability (a first-index tie break would not rotate with the scene). Regions
+    without any weighted member take the mode over all their members.
+    """
+    one_hot = torch.nn.functional.one_hot(member_orientation, num_rotations).to(member_probs.dtype)
+    empty = ~member_weight.any(dim=-1, keepdim=True)
+    weight = (member_weight | empty).to(member_probs.dtype).unsqueeze(-1)  # [B,R,k,1]
+    counts = (one_hot * weight).sum(dim=-2)  # [B,R,G] integers
+    prob_sum = (member_probs * weight).sum(dim=-2)  # [B,R,G] in [0, k]
+    # counts are integers and prob_sum / (k + 1) < 1: argmax orders by (count, prob_sum)
+    score = counts + prob_sum / (member_orientation.shape[-1] + 1)
+    return score.argmax(dim=-1)
+
+
+class VoteAggregation(TensorDictModuleBase):
+    """Reads (vote, xyz) [B,S,3], (vote, features) [B,S,C], (seed, xyz), (seed, orientation);
+    with ``use_orientation`` also (seed, orientation_logits) [B,S,G] and (seed, foreground_prob).
+
+    Writes (region, xyz) [B,R,3] scene frame, (region, orientation) long [B,R], (region, features)
+    [B,R,C'] invariant, (region, members) long [B,R,k] vote indices, (region, member_count) [B,R].
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        num_proposals: int,
+        num_rotations: int,
+        radius: float = 0.3,
+        num_samples: int = 16,
+        mlp: tuple[int, ...] = (128, 128, 128),
+        sampling: Literal["vote_fps", "seed_fps"] = "vote_fps",
+        use_orientation: bool = True,
+    ):
+        super().__init__()
+        if sampling not in ("vote_fps", "seed_fps"):
+            raise ValueError(f"sampling must be 'vote_fps' or 'seed_fps', got {sampling!r}")
+        self.num_proposals = num_proposals
+        self.num_rotations = num_rotations
+        self.radius = radius
+        self.num_samples = num_samples
+        self.sampling = sampling
+        self.use_orientation = use_orientation
+        self.mlp = SharedMLP((in_channels + 3, *mlp))
+        self.out_channels = mlp[-1]
+        self.register_buffer("rotations", group_matrices(num_rotations), persistent=False)
+        self.in_keys = [("vote", "xyz"), ("vote", "features"), ("seed", "xyz"), ("seed", "orientation")]
+        if use_orientation:
+            self.in_keys += [("seed", "orientation_logits"), ("seed", "foreground_prob")]
+        self.out_keys = [
+            ("region", "xyz"),
+            ("region", "orientation"),
+            ("region", "features"),
+            ("region", "members"),
+            ("region", "member_count"),
+        ]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        vote_xyz, vote_features = td["vote", "xyz"], td["vote", "features"]
+        if vote_xyz.shape[1] < self.num_proposals:
+            raise ValueError(f"{vote_xyz.shape[1]} votes are fewer than num_proposals={self.num_proposals}")
+        sample_from = vote_xyz if self.sampling == "vote_fps" else td["seed", "xyz"]
+        centre_index = farthest_point_sample(sample_from.detach(), self.num_proposals)
+        region_xyz = gather(vote_xyz, centre_index)
+        members, count = ball_query(vote_xyz.detach(), region_xyz.detach(), self.radius, self.num_samples)
+
+        if self.use_orientation:
+            member_orientation = gather(td["seed", "orientation"], members)
+            valid = torch.arange(self.num_samples, device=members.device) < count.unsqueeze(-1)
+            foreground = gather(td["seed", "foreground_prob"], members) > 0.5
+            probs = torch.softmax(td["seed", "orientation_logits"].detach(), dim=-1)
+            orientation = region_orientation_mode(
+                member_orientation, valid & foreground, gather(probs, members), self.num_rotations
+            )
+        else:
+            orientation = torch.zeros(region_xyz.shape[:2], dtype=torch.long, device=region_xyz.device)
+
+        offsets = (gather(vote_xyz, members) - region_xyz.unsqueeze(2)) / self.radius  # [B,R,k,3]
+        inverse = self.rotations.to(offsets.dtype)[orientation].transpose(-1, -2)  # R(h~)^-1 [B,R,3,3]
+        offsets = rotate_by_matrices(inverse.unsqueeze(2), offsets)
+        grouped = torch.cat([offsets, gather(vote_features, members)], dim=-1)
+        region_features = self.mlp(grouped).amax(dim=2)
+
+        td.set(("region", "xyz"), region_xyz)
+        td.set(("region", "orientation"), orientation)
+        td.set(("region", "features"), region_features)
+        td.set(("region", "members"), members)
+        td.set(("region", "member_count"), count)
+        return td
