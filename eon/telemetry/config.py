@@ -109,7 +109,6 @@ def zenoh_config(listen: Sequence[str], connect: Sequence[str]):
     # Open at once even when no peer is up yet (the default waits 0.5 s for scouting), and
     # retry a missing peer every second at most rather than backing off to 4 s.
     conf.insert_json5("scouting/delay", "0")
-    conf.insert_json5("connect/timeout_ms", "0")
     conf.insert_json5(
         "connect/retry", "{period_init_ms: 250, period_max_ms: 1000, period_increase_factor: 2}"
     )

@@ -70,7 +70,7 @@ class Telemetry:
         self._status = payload.status_message(
             self.rank, self.world_size, None, None, None, {}, time.time()
         )
-        self._config_bytes = payload.encode_json({})
+        self._config_bytes: bytes | None = None
         self._queue: queue.Queue = queue.Queue(maxsize=self.config.queue_size)
         self._session = None
         self._thread: threading.Thread | None = None
@@ -115,7 +115,8 @@ class Telemetry:
     def _answer_config(self, query) -> None:
         with self._lock:
             data = self._config_bytes
-        query.reply(f"{self.prefix}/config", data)
+        if data is not None:
+            query.reply(f"{self.prefix}/config", data)
 
     def _warn(self, kind: str, message: str) -> None:
         if kind not in self._warned:

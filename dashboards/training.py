@@ -1,0 +1,107 @@
+"""Rerun logging of training telemetry: metric curves, eval tables, config, the workers log.
+
+Entity layout (``<run>``/``<rank>`` as in the zenoh keys; names split on ``/``, each part
+escaped for rerun)::
+
+    metrics/<run>/<rank>/<name>      Scalars on the "step" timeline
+    eval/<run>/<rank>/<name>[/<cls>]  Scalars (per-class AP curves)
+    eval/<run>/<rank>/table          TextDocument, markdown table of the latest eval
+    config/<run>/<rank>              TextDocument, the run's config as JSON
+    scene/<run>/<rank>               probe scene (dashboards/scene.py)
+    workers                          TextLog: ranks joining / leaving, checkpoints
+    monitor/log                      TextLog: the monitor's own warnings (malformed messages)
+
+Every function takes the ``rr.RecordingStream`` to write to (no global recording).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+
+import rerun as rr
+
+WORKERS_LOG = "workers"
+MONITOR_LOG = "monitor/log"
+
+
+def entity(*parts: object) -> str:
+    """Join parts into an entity path, escaping each (a metric name's ``/`` nests)."""
+    pieces = []
+    for part in parts:
+        pieces.extend(str(part).split("/"))
+    return "/".join(rr.escape_entity_path_part(p) for p in pieces if p)
+
+
+def metric_entity(run: str, rank: int, name: str) -> str:
+    return entity("metrics", run, rank, name)
+
+
+def eval_entity(run: str, rank: int, name: str = "") -> str:
+    return entity("eval", run, rank, name)
+
+
+def scene_entity(run: str, rank: int) -> str:
+    return entity("scene", run, rank)
+
+
+def log_metrics(
+    rec: rr.RecordingStream, run: str, rank: int, step: int, metrics: Mapping[str, float]
+) -> None:
+    """One scalar per metric at ``step``."""
+    rec.set_time("step", sequence=step)
+    for name, value in metrics.items():
+        rec.log(metric_entity(run, rank, name), rr.Scalars(value))
+
+
+def _cell(value: float | None) -> str:
+    return "-" if value is None else f"{value:.4g}"
+
+
+def eval_table(results: Mapping) -> str:
+    """Markdown: one row per per-class result (e.g. AP@0.25), one column per class,
+    then the flat results (e.g. mAP@0.25) as a two-column table."""
+    nested = {k: v for k, v in results.items() if isinstance(v, Mapping)}
+    flat = {k: v for k, v in results.items() if not isinstance(v, Mapping)}
+    lines = []
+    if nested:
+        classes = list(dict.fromkeys(c for v in nested.values() for c in v))
+        lines.append("| | " + " | ".join(classes) + " |")
+        lines.append("|---" * (len(classes) + 1) + "|")
+        for name, per_class in nested.items():
+            cells = [_cell(per_class.get(c)) for c in classes]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append("")
+    if flat:
+        lines += ["| metric | value |", "|---|---|"]
+        lines += [f"| {name} | {_cell(value)} |" for name, value in flat.items()]
+    return "\n".join(lines)
+
+
+def log_eval(rec: rr.RecordingStream, run: str, rank: int, step: int, results: Mapping) -> None:
+    """Eval results at ``step``: scalars (None skipped) and a markdown table."""
+    rec.set_time("step", sequence=step)
+    for name, value in results.items():
+        leaves = value.items() if isinstance(value, Mapping) else [("", value)]
+        for cls, v in leaves:
+            if v is not None:
+                rec.log(entity("eval", run, rank, name, cls), rr.Scalars(v))
+    text = f"### {run} rank {rank}, step {step}\n\n" + eval_table(results)
+    rec.log(eval_entity(run, rank, "table"), rr.TextDocument(text, media_type="text/markdown"))
+
+
+def log_config(rec: rr.RecordingStream, run: str, rank: int, config: Mapping) -> None:
+    """The run's config as a JSON code block (static: it does not change during a run)."""
+    text = "```json\n" + json.dumps(config, indent=2, default=str) + "\n```"
+    doc = rr.TextDocument(text, media_type="text/markdown")
+    rec.log(entity("config", run, rank), doc, static=True)
+
+
+def log_worker_event(rec: rr.RecordingStream, text: str, level: str = "INFO") -> None:
+    """A line in the workers log (joins, leaves, checkpoints)."""
+    rec.log(WORKERS_LOG, rr.TextLog(text, level=level))
+
+
+def log_monitor_warning(rec: rr.RecordingStream, text: str) -> None:
+    """A line in the monitor's own log (e.g. a malformed message that was skipped)."""
+    rec.log(MONITOR_LOG, rr.TextLog(text, level="WARN"))

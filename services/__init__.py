@@ -1,0 +1,1 @@
+"""Long-running EON processes (the telemetry monitor). Submodules import zenoh/rerun lazily."""

@@ -1,0 +1,352 @@
+"""The monitor service: follows training ranks over zenoh and writes what they send to rerun.
+
+It subscribes to ``eon/**`` (or ``eon/<run>/**``) and to the ranks' liveliness tokens (with
+history, so ranks started before the monitor show up), asks each rank that appears for its
+status and config (queryables), and writes to a rerun recording: metric curves, eval tables,
+the probe scene with GT and predicted boxes, and a log of workers joining and leaving, with the
+blueprints of ``dashboards.blueprints``. A malformed message is logged and skipped.
+
+Memory stays bounded: zenoh callbacks only push into two bounded queues (small messages, and a
+short one for probe scenes, which are large); when the monitor falls behind, new messages are
+dropped and counted in ``dropped``. Per-stream state is one status dict; the set of metric
+names in the blueprint is capped.
+
+Run it with ``eon monitor`` or ``python -m services.monitor``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import queue
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+
+from eon.telemetry import payload
+from eon.telemetry.config import DEFAULT_ENDPOINT, check_endpoints, check_run_name, zenoh_config
+
+log = logging.getLogger(__name__)
+
+MAX_METRIC_NAMES = 256  # beyond this, new names are still logged but get no plot of their own
+BLUEPRINT_EVERY_S = 1.0  # re-send the blueprint at most this often
+KINDS = ("config", "metrics", "eval", "boxes", "status")
+
+
+def parse_key(key: str) -> tuple[str, int, str]:
+    """``eon/<run>/<rank>/<kind>`` -> ``(run, rank, kind)``; ``ValueError`` otherwise."""
+    parts = str(key).split("/")
+    if len(parts) != 4 or parts[0] != "eon" or not parts[2].isdigit():
+        raise ValueError(f"{key}: not an eon/<run>/<rank>/<kind> key")
+    if parts[3] not in KINDS + ("alive",):
+        raise ValueError(f"{key}: unknown message kind {parts[3]!r}")
+    return check_run_name(parts[1], key), int(parts[2]), parts[3]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def spawn_viewer(memory_limit: str = "2GB") -> tuple[subprocess.Popen, str]:
+    """Start a rerun viewer bound to 127.0.0.1 in its own process group; returns (process, url)."""
+    exe = shutil.which("rerun") or os.path.join(os.path.dirname(sys.executable), "rerun")
+    if not os.path.exists(exe):
+        raise ValueError("cannot spawn a viewer: no `rerun` executable on PATH")
+    port = _free_port()
+    cmd = [exe, "--bind", "127.0.0.1", "--port", str(port), "--memory-limit", memory_limit]
+    proc = subprocess.Popen(cmd, start_new_session=True)
+    return proc, f"rerun+http://127.0.0.1:{port}/proxy"
+
+
+class Monitor:
+    """Subscribes to EON telemetry and writes it to rerun.
+
+    Args:
+        listen / connect: zenoh endpoints; both empty -> listen on :data:`DEFAULT_ENDPOINT`
+            (where training ranks connect by default).
+        run: follow only this run (None: every run).
+        save_path: write the recording to this ``.rrd`` file.
+        viewer: None / "none", "spawn" (a local viewer on 127.0.0.1), or a viewer gRPC URL.
+        queue_size: messages buffered between zenoh and the rerun writer.
+        query_timeout: seconds to wait for a rank's status/config replies.
+    """
+
+    def __init__(
+        self,
+        listen: Sequence[str] = (),
+        connect: Sequence[str] = (),
+        run: str | None = None,
+        save_path: str | os.PathLike | None = None,
+        viewer: str | None = None,
+        queue_size: int = 10000,
+        query_timeout: float = 2.0,
+    ):
+        self.listen = check_endpoints(list(listen), "listen")
+        self.connect = check_endpoints(list(connect), "connect")
+        if not self.listen and not self.connect:
+            self.listen = [DEFAULT_ENDPOINT]
+        self.run_filter = None if run is None else check_run_name(run, "monitor --run")
+        if viewer in (None, "none", ""):
+            viewer = None
+        elif viewer != "spawn" and "://" not in viewer:
+            raise ValueError(f"viewer must be 'spawn', 'none' or a URL, got {viewer!r}")
+        if save_path is None and viewer is None:
+            raise ValueError("monitor has nowhere to write: give save_path and/or a viewer")
+        if not isinstance(queue_size, int) or queue_size < 1:
+            raise ValueError(f"queue_size must be a positive integer, got {queue_size!r}")
+        self.save_path, self.viewer, self.query_timeout = save_path, viewer, query_timeout
+        self._small: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._large: queue.Queue = queue.Queue(maxsize=8)  # probe scenes: ~12 B per point
+        self._stop = threading.Event()
+        self._session = self._rec = self._viewer_proc = None
+        self.received = self.handled = self.dropped = self.malformed = 0
+        self.streams: dict[tuple[str, int], dict] = {}  # (run, rank) -> {"alive", "status"}
+        self.metric_names: set[str] = set()
+        self._blueprint_dirty, self._blueprint_sent = True, 0.0
+
+    # ------------------------------------------------------------ zenoh side
+
+    def _push(self, kind: str, key: str, data: bytes | None) -> None:
+        """Called on zenoh threads: enqueue, never block."""
+        self.received += 1
+        target = self._large if kind == "boxes" else self._small
+        try:
+            target.put_nowait((kind, key, data))
+        except queue.Full:
+            self.dropped += 1
+
+    def _on_sample(self, sample) -> None:
+        key = str(sample.key_expr)
+        kind = key.rsplit("/", 1)[-1]
+        self._push(kind, key, sample.payload.to_bytes())
+
+    def _on_liveliness(self, sample) -> None:
+        import zenoh
+
+        alive = sample.kind == zenoh.SampleKind.PUT
+        self._push("join" if alive else "leave", str(sample.key_expr), None)
+
+    def _on_reply(self, reply) -> None:
+        sample = reply.ok
+        if sample is not None:
+            self._on_sample(sample)
+
+    def _query(self, run: str, rank: int) -> None:
+        for kind in ("status", "config"):
+            self._session.get(f"eon/{run}/{rank}/{kind}", self._on_reply, timeout=self.query_timeout)
+
+    def start(self) -> None:
+        """Open the rerun sinks and the zenoh session, and subscribe."""
+        import rerun as rr
+        import zenoh
+
+        from dashboards.blueprints import monitor_blueprint
+
+        self._rec = rr.RecordingStream("eon-monitor")
+        sinks = []
+        if self.viewer == "spawn":
+            self._viewer_proc, url = spawn_viewer()
+            sinks.append(rr.GrpcSink(url))
+        elif self.viewer is not None:
+            sinks.append(rr.GrpcSink(self.viewer))
+        if self.save_path is not None:
+            sinks.append(rr.FileSink(os.fspath(self.save_path)))
+        self._rec.set_sinks(*sinks, default_blueprint=monitor_blueprint())
+
+        prefix = f"eon/{self.run_filter or '*'}/*"
+        try:
+            self._session = zenoh.open(zenoh_config(self.listen, self.connect))
+        except zenoh.ZError as err:
+            self.close()
+            raise RuntimeError(
+                f"monitor cannot open zenoh (listen {self.listen}, connect {self.connect}): {err}"
+            ) from err
+        self._subs = [
+            self._session.declare_subscriber(f"{prefix}/*", self._on_sample),
+            self._session.liveliness().declare_subscriber(
+                f"{prefix}/alive", self._on_liveliness, history=True
+            ),
+        ]
+        log.info("monitor listening on %s, connecting to %s", self.listen, self.connect)
+
+    # ------------------------------------------------------------ rerun side
+
+    def _handle(self, kind: str, key: str, data: bytes | None) -> None:
+        from dashboards import training
+        from dashboards.scene import log_scene
+
+        rec = self._rec
+        run, rank, _ = parse_key(key)
+        rec.reset_time()
+        rec.set_time("wall_time", timestamp=time.time())
+        stream = self.streams.get((run, rank))
+        if stream is None:
+            stream = self.streams[(run, rank)] = {"alive": False, "status": {}}
+            self._blueprint_dirty = True
+        if kind == "join":
+            stream["alive"] = True
+            training.log_worker_event(rec, f"{run} rank {rank} joined")
+            self._query(run, rank)
+        elif kind == "leave":
+            stream["alive"] = False
+            step = stream["status"].get("step")
+            training.log_worker_event(rec, f"{run} rank {rank} left (last step {step})", "WARN")
+        elif kind == "metrics":
+            step, epoch, metrics = payload.parse_metrics(data, key)
+            stream["status"].update(step=step, epoch=epoch)
+            training.log_metrics(rec, run, rank, step, metrics)
+            new = set(metrics) - self.metric_names
+            if new and len(self.metric_names) < MAX_METRIC_NAMES:
+                self.metric_names |= set(sorted(new)[: MAX_METRIC_NAMES - len(self.metric_names)])
+                self._blueprint_dirty = True
+        elif kind == "eval":
+            step, results = payload.parse_eval(data, key)
+            training.log_eval(rec, run, rank, step, results)
+        elif kind == "boxes":
+            step, names, a = payload.parse_boxes(data, key)
+            log_scene(
+                rec, training.scene_entity(run, rank), a["points"], names,
+                a["gt_boxes"], a["gt_labels"], a["pred_boxes"], a["pred_labels"],
+                a["pred_scores"], step=step,
+            )  # fmt: skip
+        elif kind == "config":
+            training.log_config(rec, run, rank, payload.parse_config(data, key))
+        elif kind == "status":
+            status = payload.parse_status(data, key)
+            checkpoint = status.get("checkpoint")
+            if checkpoint and checkpoint != stream["status"].get("checkpoint"):
+                msg = f"{run} rank {rank} checkpoint {checkpoint} (step {status.get('step')})"
+                training.log_worker_event(rec, msg)
+            stream["status"] = {k: status.get(k) for k in ("step", "epoch", "checkpoint")}
+        else:
+            raise ValueError(f"{key}: unknown message kind {kind!r}")
+
+    def _send_blueprint(self, force: bool = False) -> None:
+        from dashboards.blueprints import monitor_blueprint
+
+        now = time.monotonic()
+        if self._blueprint_dirty and (force or now - self._blueprint_sent >= BLUEPRINT_EVERY_S):
+            self._rec.send_blueprint(monitor_blueprint(self.metric_names, list(self.streams)))
+            self._blueprint_dirty, self._blueprint_sent = False, now
+
+    def _next(self, timeout: float):
+        """Next message, probe scenes first (their queue is short), or None after timeout."""
+        try:
+            return self._large.get_nowait()
+        except queue.Empty:
+            pass
+        try:
+            return self._small.get(timeout=timeout)
+        except queue.Empty:
+            try:
+                return self._large.get_nowait()
+            except queue.Empty:
+                return None
+
+    def process(self, timeout: float = 0.05) -> bool:
+        """Handle one message if one arrives within ``timeout``; False if none did."""
+        item = self._next(timeout)
+        if item is not None:
+            try:
+                self._handle(*item)
+                self.handled += 1
+            except Exception as err:  # malformed message, or anything else: log, skip, go on
+                self.malformed += 1
+                from dashboards.training import log_monitor_warning
+
+                if self.malformed <= 20:
+                    log.warning("skipped message: %s", err)
+                log_monitor_warning(self._rec, f"skipped {item[1]}: {err}")
+        self._send_blueprint()
+        return item is not None
+
+    def run(self, duration: float | None = None) -> None:
+        """Start (if needed) and process messages until ``duration`` s pass or :meth:`stop`."""
+        if self._session is None:
+            self.start()
+        deadline = None if duration is None else time.monotonic() + duration
+        try:
+            while not self._stop.is_set() and (deadline is None or time.monotonic() < deadline):
+                self.process()
+        finally:
+            self.close()
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to return (thread- and signal-safe)."""
+        self._stop.set()
+
+    def close(self) -> None:
+        """Leave zenoh, flush the recording, stop a spawned viewer; idempotent."""
+        session, self._session = self._session, None
+        if session is not None:
+            session.close()
+        if self._rec is not None:
+            self._send_blueprint(force=True)
+            self._rec.flush()
+            self._rec.disconnect()
+            self._rec = None
+        proc, self._viewer_proc = self._viewer_proc, None
+        if proc is not None and proc.poll() is None:
+            try:
+                os.killpg(proc.pid, signal.SIGTERM)
+                proc.wait(5)
+            except (ProcessLookupError, subprocess.TimeoutExpired):
+                os.killpg(proc.pid, signal.SIGKILL)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="eon monitor", description=__doc__.split("\n\n")[0])
+    p.add_argument("--run", help="follow only this run (default: all runs)")
+    p.add_argument("--save", metavar="RRD", help="write the recording to this .rrd file")
+    p.add_argument(
+        "--viewer",
+        default=None,
+        help="'spawn' (local viewer on 127.0.0.1), a viewer URL, or 'none' "
+        "(default: spawn, or none when --save is given)",
+    )
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help=f"zenoh endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--queue-size", type=int, default=10000, help="message buffer (count)")
+    return p  # fmt: skip
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``eon monitor [--run RUN] [--save run.rrd] [--viewer spawn|URL|none] [--listen EP]...
+    [--connect EP]... [--duration S] [--queue-size N]``; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    viewer = args.viewer if args.viewer is not None else ("none" if args.save else "spawn")
+    try:
+        monitor = Monitor(args.listen, args.connect, args.run, args.save, viewer, args.queue_size)
+    except ValueError as err:
+        print(f"eon monitor: {err}", file=sys.stderr)
+        return 2
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda *_: monitor.stop())
+    try:
+        monitor.run(args.duration)
+    except KeyboardInterrupt:
+        monitor.close()
+    except RuntimeError as err:
+        print(f"eon monitor: {err}", file=sys.stderr)
+        return 1
+    print(
+        f"eon monitor: {monitor.handled} messages handled, {monitor.dropped} dropped, "
+        f"{monitor.malformed} skipped as malformed", file=sys.stderr,
+    )  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
