@@ -34,16 +34,16 @@ SYMMETRY_NAMES: tuple[str, ...] = ("none", "two_fold", "four_fold", "infinite")
 # `ProceduralIndoor` (checked by tests/data/test_procedural.py), used as the box coder's anchors.
 PROCEDURAL_MEAN_SIZES = torch.tensor(
     [
-        [0.52, 0.50, 0.90],  # chair
-        [1.03, 1.03, 0.74],  # table
-        [0.50, 0.95, 1.05],  # cabinet
-        [0.32, 0.32, 0.50],  # trash_bin
-        [0.35, 1.00, 1.55],  # bookshelf
-        [0.20, 0.62, 0.50],  # display
-        [0.90, 1.90, 0.82],  # sofa
-        [0.80, 1.65, 0.55],  # bathtub
-        [2.05, 1.55, 0.90],  # bed
-        [0.60, 0.60, 0.70],  # others
+        [0.48, 0.48, 0.90],  # chair
+        [1.29, 0.83, 0.73],  # table
+        [0.48, 0.99, 1.16],  # cabinet
+        [0.34, 0.34, 0.51],  # trash_bin
+        [0.35, 1.11, 1.53],  # bookshelf
+        [0.20, 0.80, 0.58],  # display
+        [0.90, 1.92, 0.85],  # sofa
+        [0.77, 1.62, 0.53],  # bathtub
+        [2.06, 1.40, 1.01],  # bed
+        [0.46, 0.48, 0.98],  # others
     ],
     dtype=torch.float32,
 )
