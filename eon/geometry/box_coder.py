@@ -42,8 +42,9 @@ class BoxCoder(nn.Module):
         """yaw [...] radians -> (bin long [...], residual [...] in [-1, 1))."""
         shifted = torch.remainder(yaw + self.half_bin, TWO_PI)  # in [0, 2*pi]; 2*pi only by rounding
         heading_bin = torch.floor(shifted / (2 * self.half_bin)).long().clamp(0, self.num_heading_bins - 1)
-        residual = (shifted - heading_bin * (2 * self.half_bin)) / self.half_bin - 1.0
-        # rounding can land exactly on the upper edge of a bin: that angle opens the next bin
+        # rounding can put an angle a hair below its bin's lower edge (clamped: an error of one ulp)
+        # or exactly on its upper edge (that angle opens the next bin)
+        residual = ((shifted - heading_bin * (2 * self.half_bin)) / self.half_bin - 1.0).clamp_min(-1.0)
         at_edge = residual >= 1.0
         heading_bin = torch.where(at_edge, (heading_bin + 1) % self.num_heading_bins, heading_bin)
         residual = torch.where(at_edge, residual - 2.0, residual)
