@@ -14,9 +14,29 @@ from eon.data.classes import (
     class_index,
 )
 from eon.data.labels import equivalent_bins, foreground_mask, gather_per_point, point_labels, scene_point_labels
+from eon.data.collate import collate_scenes
+from eon.data.procedural import ProceduralIndoor
 from eon.data.schema import make_scene, validate_scene
+from eon.data.transforms import (
+    Compose,
+    HeightFeature,
+    ObjectRotationAugmentation,
+    RandomFlip,
+    RandomScale,
+    RandomYawRotation,
+    ResamplePoints,
+)
 
 __all__ = [
+    "Compose",
+    "HeightFeature",
+    "ObjectRotationAugmentation",
+    "ProceduralIndoor",
+    "RandomFlip",
+    "RandomScale",
+    "RandomYawRotation",
+    "ResamplePoints",
+    "collate_scenes",
     "PROCEDURAL_MEAN_SIZES",
     "SCAN2CAD_CLASSES",
     "SYMMETRY_FOUR_FOLD",
