@@ -147,16 +147,31 @@ class _PointBackbone(nn.Module):
             levels.append(Level(new_xyz, new_features, levels[-1].index.gather(1, sampled)))
         return levels
 
-    def decode(self, levels: Sequence[Level], num_fp_layers: int | None = None) -> Level:
-        """Run the first ``num_fp_layers`` FP layers (all by default) from the deepest level up;
-        returns the level reached (seed level when all run)."""
-        n = len(self.fp_layers) if num_fp_layers is None else num_fp_layers
-        if not 0 <= n <= len(self.fp_layers):
-            raise ValueError(f"num_fp_layers must be in [0, {len(self.fp_layers)}], got {num_fp_layers}")
-        current = levels[-1]
-        for i, fp in enumerate(self.fp_layers[:n]):
+    def decode(
+        self, levels: Sequence[Level], num_fp_layers: int | None = None, start_layer: int = 0, current: Level | None = None
+    ) -> Level:
+        """Run FP layers ``start_layer .. start_layer + num_fp_layers - 1`` (default: all from the
+        deepest level up) and return the level reached (the seed level when all run).
+
+        FP layer i maps level ``L - i`` to level ``L - i - 1`` (skip: that level's features).
+        ``current`` is the input of FP layer ``start_layer`` (default: the deepest level); with it a
+        caller can run the first layers of one backbone and the rest of another (PreEON).
+        """
+        remaining = len(self.fp_layers) - start_layer
+        n = remaining if num_fp_layers is None else num_fp_layers
+        if not 0 <= start_layer <= len(self.fp_layers) or not 0 <= n <= remaining:
+            raise ValueError(
+                f"FP layers {start_layer}..{start_layer + n - 1} are out of range: {len(self.fp_layers)} FP layers"
+            )
+        if len(levels) != len(self.sa_layers) + 1:
+            raise ValueError(f"expected {len(self.sa_layers) + 1} levels from encode, got {len(levels)}")
+        if current is None:
+            if start_layer != 0:
+                raise ValueError("decode from a middle FP layer needs the current level")
+            current = levels[-1]
+        for i in range(start_layer, start_layer + n):
             target = levels[len(levels) - 2 - i]
-            features = fp(target.xyz, current.xyz, current.features, target.features)
+            features = self.fp_layers[i](target.xyz, current.xyz, current.features, target.features)
             current = Level(target.xyz, features, target.index)
         return current
 
@@ -184,7 +199,8 @@ class KPConvBackbone(_PointBackbone):
     ``channels[i]``. FP layers from the deepest level back to the level of ``num_seeds`` points,
     ``fp_channels`` each, every one a KPConvBlock over its level's neighbourhood (defaults: FP at
     128, 256, 512, 1024 points; seeds 1024 x 64). With in_channels=0 the input feature is a
-    constant 1 per point (KPConv needs a feature to weight).
+    constant 1 per point (KPConv needs a feature to weight). ``activation`` (default LeakyReLU(0.1)) is one
+    module instance shared by every layer, so it should be stateless.
     """
 
     def __init__(
@@ -227,7 +243,8 @@ class PointNet2Backbone(_PointBackbone):
     """VoteNet's PointNet++ backbone: SA1-SA4 then FP layers back up (defaults: seeds 1024 x 256).
 
     ``sa_channels[i]`` is SA i's MLP, ``fp_channels[j]`` FP j's MLP; FP j goes from level
-    L - j to level L - j - 1 with that level's SA features as skip connection.
+    L - j to level L - j - 1 with that level's SA features as skip connection. ``activation`` (default ReLU) is one
+    module instance shared by every layer, so it should be stateless.
     """
 
     def __init__(

@@ -64,11 +64,11 @@ class SetAbstraction(nn.Module):
         self.mlp = SharedMLP([in_channels + 3, *mlp_channels], activation)
         self.out_channels = self.mlp.channels[-1]
 
-    def _check_features(self, xyz: Tensor, features: Tensor | None, plain_dims: int) -> None:
-        channels = 0 if features is None else features.shape[2]
+    def _check_features(self, xyz: Tensor, features: Tensor | None) -> None:
+        channels = 0 if features is None or features.dim() < 3 else features.shape[2]
         if channels != self.in_channels:
             raise ValueError(f"{type(self).__name__} expects {self.in_channels} feature channels, got {channels}")
-        if features is not None and (features.dim() < plain_dims or features.shape[:2] != xyz.shape[:2]):
+        if features is not None and features.shape[:2] != xyz.shape[:2]:
             raise ValueError(f"features {list(features.shape)} do not match points {list(xyz.shape)}")
 
     def _group(self, xyz: Tensor):
@@ -78,7 +78,7 @@ class SetAbstraction(nn.Module):
         return index, new_xyz, neighbor_index, rel_xyz
 
     def forward(self, xyz: Tensor, features: Tensor | None = None):
-        self._check_features(xyz, features, 3)
+        self._check_features(xyz, features)
         index, new_xyz, neighbor_index, grouped = self._group(xyz)
         if features is not None:
             grouped = torch.cat([grouped, gather(features, neighbor_index)], dim=-1)
@@ -109,7 +109,7 @@ class EquivariantSetAbstraction(SetAbstraction):
         self.mix = GroupMixBlock(self.out_channels, num_rotations, activation)
 
     def forward(self, xyz: Tensor, features: Tensor | None = None):
-        self._check_features(xyz, features, 3)
+        self._check_features(xyz, features)
         index, new_xyz, neighbor_index, rel_xyz = self._group(xyz)
         grouped = rotate_per_branch(rel_xyz, self.num_rotations)  # [B,S,G,k,3]
         if features is not None:

@@ -118,7 +118,7 @@ def test_one_rotation_kpconv_backbone_equals_plain_kpconv_chain():
         mask = torch.arange(layer.nsample) < count.unsqueeze(-1)
         out = plain(rel, gather(f, idx), mask)
         out = layer.block.activation(layer.block.norm(out.reshape(-1, out.shape[-1]))).reshape(out.shape)
-        assert torch.allclose(out, level.features[..., 0], atol=1e-6)
+        assert torch.equal(out, level.features[..., 0])
 
 
 @pytest.mark.parametrize("kind", ["kpconv", "pointnet2"])
@@ -134,8 +134,12 @@ def test_encode_decode_split(kind):
     seed_xyz, seed_f, seed_index = net(xyz, height)
     assert torch.equal(full.features, seed_f) and torch.equal(full.index, seed_index)
     assert torch.equal(net.decode(levels, 0).features, levels[-1].features)
-    with pytest.raises(ValueError, match="num_fp_layers"):
+    rest = net.decode(levels, start_layer=1, current=partial)
+    assert torch.equal(rest.features, seed_f)  # split runs compose to the full decoder
+    with pytest.raises(ValueError, match="out of range"):
         net.decode(levels, 3)
+    with pytest.raises(ValueError, match="needs the current level"):
+        net.decode(levels, start_layer=1)
 
 
 def test_backward_gives_finite_gradients():

@@ -92,10 +92,10 @@ def test_one_rotation_equals_plain_exactly():
     assert torch.equal(up[..., 0], plain_fp(xyz, b[0], b[1], feats))
 
 
+@pytest.mark.parametrize("g,tol", [(4, 1e-5), (2, 1e-5), (6, 1e-4)])
 @pytest.mark.parametrize("train", [False, True])
-def test_equivariant_fp_rolls_with_rotation(train):
+def test_equivariant_fp_rolls_with_rotation(g, tol, train):
     torch.manual_seed(0)
-    g = 4
     fp = EquivariantFeaturePropagation(6, 3, [8, 8], num_rotations=g).train(train)
     _set_running_stats(fp)
     xyz, gen = _cloud()
@@ -107,7 +107,7 @@ def test_equivariant_fp_rolls_with_rotation(train):
     for m in range(1, g):
         rot = lambda p: rotate_points_by_element(p, m, g)  # noqa: E731
         r_out = fp(rot(xyz), rot(known_xyz), torch.roll(known, m, -1), torch.roll(skip, m, -1))
-        assert _rel(r_out, torch.roll(out, m, -1)) < 1e-5
+        assert _rel(r_out, torch.roll(out, m, -1)) < tol
 
 
 def test_layers_reject_bad_channels():
