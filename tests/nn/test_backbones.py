@@ -5,6 +5,7 @@ from eon.geometry.group import rotate_points_by_element
 from eon.nn.backbones import KPConvBackbone, PointNet2Backbone, count_parameters
 from eon.nn.kpconv import KPConv
 from eon.nn.pointnet2 import FeaturePropagation, SetAbstraction
+from eon.ops import ball_query, gather
 
 KP_SMALL = dict(
     npoints=(256, 128, 64, 32), radii=(0.3, 0.5, 0.8, 1.2), nsamples=(16, 12, 8, 8), channels=(8, 8, 16, 16),
@@ -110,8 +111,6 @@ def test_one_rotation_kpconv_backbone_equals_plain_kpconv_chain():
         # recompute each SA level with a plain KPConv holding the same weights
         plain = KPConv(layer.block.conv.in_channels, layer.block.conv.out_channels, layer.radius)
         plain.load_state_dict(layer.block.conv.state_dict())
-        from eon.ops import ball_query, gather
-
         idx, count = ball_query(prev.xyz, level.xyz, layer.radius, layer.nsample)
         rel = gather(prev.xyz, idx) - level.xyz.unsqueeze(2)
         f = prev.features if prev.features.dim() == 3 else prev.features[..., 0]
