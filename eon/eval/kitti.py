@@ -238,6 +238,8 @@ def _tp_scores(ov, ig_gt, ig_det, scores, min_overlap) -> list[float]:
 def _statistics(ov, ig_gt, ig_det, scores, gt_alpha, det_alpha, dc_hit, thresholds, min_overlap) -> np.ndarray:
     """Second pass at every threshold at once: [T,4] (tp, fp, fn, orientation similarity) of one frame."""
     num_t = len(thresholds)
+    if len(scores) == 0:  # every valid gt is missed
+        return np.tile([0.0, 0.0, float((ig_gt == 0).sum()), 0.0], (num_t, 1))
     active = (scores[None, :] >= thresholds[:, None]) & (ig_det != -1)[None, :]  # [T,D]
     assigned = np.zeros_like(active)
     tp, fn, sim = np.zeros(num_t), np.zeros(num_t), np.zeros(num_t)

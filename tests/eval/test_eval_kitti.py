@@ -32,8 +32,9 @@ def obj(name, slot, height_px=60.0, occluded=0, truncated=0.0, alpha=0.3):
 
 
 def gt_frame(objects):
-    keys = ("name", "bbox", "truncated", "occluded", "alpha", "boxes")
-    return {k: [o[k] for o in objects] if k == "name" else np.array([o[k] for o in objects], dtype=np.float64).reshape(len(objects), -1).squeeze(-1) if k not in ("bbox", "boxes") else np.array([o[k] for o in objects], dtype=np.float64).reshape(-1, 4 if k == "bbox" else 7) for k in keys}
+    column = lambda key, width: np.array([o[key] for o in objects], dtype=np.float64).reshape(len(objects), width)  # noqa: E731
+    return {"name": [o["name"] for o in objects], "bbox": column("bbox", 4), "boxes": column("boxes", 7),
+            **{k: column(k, 1)[:, 0] for k in ("truncated", "occluded", "alpha")}}
 
 
 def det_frame(objects, scores):
@@ -87,6 +88,16 @@ def test_small_sets_keep_the_devkit_quirk():
     assert r["Car"]["3d"]["AP11"]["easy"] == pytest.approx(100 / 11)
     assert r["Car"]["3d"]["AP40"]["easy"] == pytest.approx(5.0)
     assert r["Pedestrian"]["3d"]["AP40"]["easy"] is None  # no valid ground truth
+
+
+def test_frames_without_detections_or_ground_truth():
+    gts, dets = perfect(many_objects("Car", num_frames=4))
+    empty_det = det_frame([], [])
+    # a missed frame: 40 of 50 easy cars found at precision 1 -> recall 0.8 -> positions 1..32 of 40
+    r = kitti_eval(gts + [gts[0]], dets + [empty_det])
+    assert r["Car"]["3d"]["AP40"]["easy"] == pytest.approx(100 * 32 / 40)
+    r = kitti_eval(gts + [gt_frame([])], dets + [empty_det])  # a frame with nothing at all changes nothing
+    assert r == kitti_eval(gts, dets)
 
 
 def test_detection_under_min_height_is_ignored():
@@ -169,8 +180,19 @@ def test_write_label_2_round_trip_on_real_frame(tmp_path):
     np.testing.assert_allclose(back.location, original.location[care], atol=1e-3)
     np.testing.assert_allclose(back.dims_hwl, original.dims_hwl[care], atol=1e-3)
     np.testing.assert_allclose(np.cos(back.rotation_y - original.rotation_y[care]), 1.0, atol=1e-6)
-    r = kitti_eval([gt], [det])  # perfect on 3 cars, 7 pedestrians: the small-set values
-    assert r["Car"]["3d"]["AP11"]["easy"] is None or r["Car"]["3d"]["AP11"]["easy"] > 0
+    # perfect detections on few objects: n valid gt -> n thresholds, AP11 = #{0,4,8,..} < n / 11, AP40 = (n-1)/40
+    from eon.data.kitti import difficulty
+
+    levels = difficulty(read_label(REAL / "training" / "label_2" / "000134.txt"))
+    r = kitti_eval([gt], [det])
+    for cls in ("Car", "Pedestrian", "Cyclist"):
+        for d, name in enumerate(DIFFICULTIES):
+            n = sum(1 for t, lv in zip(gt["name"], levels) if t == cls and 0 <= lv <= d)
+            if n == 0:
+                assert r[cls]["3d"]["AP11"][name] is None
+            else:
+                assert r[cls]["3d"]["AP11"][name] == pytest.approx(len(range(0, n, 4)) / 11 * 100), (cls, name)
+                assert r[cls]["3d"]["AP40"][name] == pytest.approx((n - 1) / 40 * 100), (cls, name)
 
 
 # ---------------------------------------------------------------- loop-by-loop reference
