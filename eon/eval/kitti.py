@@ -138,6 +138,7 @@ class KittiEvaluator:
             self._frames.append((_read_frame(gt, True, f"{where} ground truth"), _read_frame(det, False, f"{where} detections")))
 
     def compute(self) -> dict:
+        """{class: {"bbox"|"bev"|"3d"|"aos": {"AP11"|"AP40": {"easy"|"moderate"|"hard": percent | None}}}}."""
         overlaps = [_frame_overlaps(gt, det) for gt, det in self._frames]
         dc_hits = [_dontcare_hits(gt, det) for gt, det in self._frames]
         results = {}
@@ -146,12 +147,17 @@ class KittiEvaluator:
             for d, difficulty in enumerate(DIFFICULTIES):
                 cleaned = [(_clean_gt(gt, cls, d), _clean_det(det, cls, d)) for gt, det in self._frames]
                 for m in METRICS:
-                    precision, aos = _precision_curve(self._frames, cleaned, [o[m] for o in overlaps], dc_hits, MIN_OVERLAP[cls], m == "bbox")
-                    curves = [(m, precision)] + ([("aos", aos)] if m == "bbox" else [])
-                    for name, curve in curves:
-                        results[cls][name]["AP11"][difficulty] = None if curve is None else float(curve[0::4].sum() / 11 * 100)
-                        results[cls][name]["AP40"][difficulty] = None if curve is None else float(curve[1:].sum() / 40 * 100)
+                    metric_overlaps = [o[m] for o in overlaps]
+                    precision, aos = _precision_curve(self._frames, cleaned, metric_overlaps, dc_hits, MIN_OVERLAP[cls], m == "bbox")
+                    for name, curve in [(m, precision)] + ([("aos", aos)] if m == "bbox" else []):
+                        results[cls][name]["AP11"][difficulty] = _average(curve, range(0, NUM_SAMPLE_POINTS, 4))
+                        results[cls][name]["AP40"][difficulty] = _average(curve, range(1, NUM_SAMPLE_POINTS))
         return results
+
+
+def _average(curve: np.ndarray | None, positions: range) -> float | None:
+    """Mean of a [41] curve over recall positions, in percent."""
+    return None if curve is None else float(curve[list(positions)].sum() / len(positions) * 100)
 
 
 def kitti_eval(gt_frames: Sequence[Mapping], det_frames: Sequence[Mapping], classes: Sequence[str] = KITTI_CLASSES) -> dict:

@@ -20,7 +20,11 @@ def box(x, y=0.0, z=0.0, dx=2.0, dy=2.0, dz=2.0, yaw=0.0):
 
 
 def scene(det_boxes, scores, det_labels, gt_boxes, gt_labels):
-    pred = {"boxes": torch.tensor(det_boxes, dtype=torch.float64).reshape(-1, 7), "scores": torch.tensor(scores, dtype=torch.float64), "labels": torch.tensor(det_labels)}
+    pred = {
+        "boxes": torch.tensor(det_boxes, dtype=torch.float64).reshape(-1, 7),
+        "scores": torch.tensor(scores, dtype=torch.float64),
+        "labels": torch.tensor(det_labels),
+    }
     gt = {"boxes": torch.tensor(gt_boxes, dtype=torch.float64).reshape(-1, 7), "labels": torch.tensor(gt_labels)}
     return pred, gt
 
@@ -207,7 +211,8 @@ def random_scenes(seed, num_scenes=6):
     for _ in range(num_scenes):
         gt_boxes, gt_labels, det_boxes, scores, det_labels = [], [], [], [], []
         for _ in range(rng.randint(0, 6)):
-            g = [rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0, 0.5), rng.uniform(0.3, 1.5), rng.uniform(0.3, 1.5), rng.uniform(0.3, 1.5), rng.uniform(-math.pi, math.pi)]
+            center = [rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0, 0.5)]  # crowded: boxes overlap
+            g = center + [rng.uniform(0.3, 1.5) for _ in range(3)] + [rng.uniform(-math.pi, math.pi)]
             gt_boxes.append(g)
             gt_labels.append(rng.randrange(2))
             for _ in range(rng.randint(0, 3)):  # noisy copies, sometimes with the wrong class

@@ -319,7 +319,8 @@ def random_frames(seed, num_frames=8):
             for _ in range(rng.randint(0, 2)):
                 box = [v + rng.gauss(0, 0.1) for v in o["boxes"]]
                 box[3:6] = [abs(v) + 0.1 for v in box[3:6]]
-                det_name = o["name"] if o["name"] in ("Car", "Pedestrian", "Cyclist") and rng.random() < 0.8 else rng.choice(["Car", "Pedestrian", "Cyclist"])
+                classes = ["Car", "Pedestrian", "Cyclist"]
+                det_name = o["name"] if o["name"] in classes and rng.random() < 0.8 else rng.choice(classes)
                 bbox = [v + rng.gauss(0, 4) for v in o["bbox"]]
                 det_objs.append(dict(o, name=det_name, bbox=bbox, boxes=box, alpha=o["alpha"] + rng.gauss(0, 0.5)))
                 scores.append(round(rng.random(), 2))
@@ -333,7 +334,10 @@ def test_agrees_with_loop_reference(seed):
     gts, dets = random_frames(seed)
     r = kitti_eval(gts, dets)
     overlaps = {
-        metric: [[[ref_overlap(det, gt, j, i, metric) for i in range(len(gt["name"]))] for j in range(len(det["name"]))] for gt, det in zip(gts, dets)]
+        metric: [
+            [[ref_overlap(det, gt, j, i, metric) for i in range(len(gt["name"]))] for j in range(len(det["name"]))]
+            for gt, det in zip(gts, dets)
+        ]
         for metric in ("bbox", "bev", "3d")
     }
     compared = 0
