@@ -72,9 +72,24 @@ def setup_distributed(device_type: str, timeout_s: float = 600.0) -> DistInfo:
         if device_type == "cuda":
             torch.cuda.set_device(info.local_rank)
         backend = "nccl" if device_type == "cuda" else "gloo"
-        dist.init_process_group(backend, rank=info.rank, world_size=info.world_size,
-                                timeout=datetime.timedelta(seconds=timeout_s))
+        timeout = datetime.timedelta(seconds=timeout_s)
+        dist.init_process_group(backend, store=_attempt_store(info, timeout), rank=info.rank,
+                                world_size=info.world_size, timeout=timeout)
     return info
+
+
+def _attempt_store(info: DistInfo, timeout: datetime.timedelta) -> dist.Store:
+    """The rendezvous key-value store, in a namespace of its own for each elastic restart.
+
+    torchelastic keeps one store for all restarts, so the keys the previous attempt's ranks
+    published (their gloo addresses) would otherwise still be there and a restarted rank would
+    try to connect to a dead peer.
+    """
+    # under torchelastic the agent hosts the store; a hand-made launch has rank 0 host it
+    agent_hosts = os.environ.get("TORCHELASTIC_USE_AGENT_STORE") == "True"
+    store = dist.TCPStore(os.environ["MASTER_ADDR"], int(os.environ["MASTER_PORT"]), info.world_size,
+                          is_master=not agent_hosts and info.rank == 0, timeout=timeout, multi_tenant=True)
+    return dist.PrefixStore(f"eon/attempt_{info.restart_count}", store)
 
 
 def cleanup_distributed() -> None:

@@ -93,14 +93,38 @@ def collate(scenes, max_objects: int = MAX_OBJECTS) -> TensorDict:
     return torch.stack(out)
 
 
+class KillingLoss(TinyLoss):
+    """Under torchrun: rank ``rank`` dies (exit 1) in its ``call``-th loss call, first attempt only."""
+
+    def __init__(self, rank: int, call: int):
+        super().__init__()
+        self.rank, self.call, self.calls = rank, call, 0
+
+    def forward(self, td):
+        import os
+
+        self.calls += 1
+        if (self.calls == self.call and int(os.environ.get("RANK", 0)) == self.rank
+                and os.environ.get("TORCHELASTIC_RESTART_COUNT", "0") == "0"):
+            os._exit(1)
+        return super().forward(td)
+
+
 def main() -> None:
-    """``python tests/train/dummy.py RUN_DIR EPOCHS DELAY_S``: a slow fresh run (to be killed)."""
+    """``python tests/train/dummy.py RUN_DIR EPOCHS DELAY_S [BATCH CHECKPOINT_EVERY [KILL_RANK KILL_CALL]]``.
+
+    A fresh run (or, under a torchelastic restart, a resumed one) of the tiny model: killed from
+    outside by the SIGTERM test, run under torchrun by the DDP tests.
+    """
     import sys
     import time
 
-    from eon.train import TrainConfig, Trainer
+    from eon.train import Trainer
 
-    run_dir, epochs, delay = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+    args = sys.argv[1:]
+    run_dir, epochs, delay = args[0], int(args[1]), float(args[2])
+    batch, every = (int(args[3]), int(args[4])) if len(args) > 4 else (4, 0)
+    loss = KillingLoss(int(args[5]), int(args[6])) if len(args) > 6 else TinyLoss()
 
     class Slow(TinyScenes):
         def __getitem__(self, index):
@@ -108,8 +132,8 @@ def main() -> None:
             return super().__getitem__(index)
 
     torch.manual_seed(0)
-    trainer = Trainer(make_model(), TinyLoss(), Slow(10), collate, tiny_config(epochs=epochs), run_dir)
-    trainer.fit()
+    config = tiny_config(epochs=epochs, batch_size=batch, checkpoint_every=every)
+    Trainer(make_model(), loss, Slow(10), collate, config, run_dir).fit()
 
 
 def tiny_config(**overrides):
