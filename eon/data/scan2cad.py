@@ -195,6 +195,24 @@ def scan2cad_boxes(entry: dict, class_map: ShapeNetClassMap, align: np.ndarray |
     )
 
 
+def scan2cad_mean_sizes(mean_size_file) -> torch.Tensor:
+    """float32 [10,3] mean box sizes (dx front, dy side, dz up) in `SCAN2CAD_CLASSES` order.
+
+    ``mean_size.npy`` (13 rows: the 9 classes, bag, printer, lamp, others) stores (width along
+    CAD x, depth along the front axis, height): a display is (0.61, 0.17, 0.48). Our boxes put
+    the front axis first, so its first two columns are swapped; rows 0-8 and 12 are kept.
+    """
+    path = Path(mean_size_file)
+    try:
+        table = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{path}: cannot read mean sizes ({err})") from None
+    if table.shape != (13, 3) or not np.isfinite(table).all() or (table <= 0).any():
+        raise ValueError(f"{path}: mean sizes must be 13 rows of 3 positive sizes, got shape {list(table.shape)}")
+    rows = table[[0, 1, 2, 3, 4, 5, 6, 7, 8, 12]]
+    return torch.from_numpy(rows[:, [1, 0, 2]].astype(np.float32))
+
+
 # Keys of a prepared scene cache file (``<scene>.npz``, written by eon.data.prepare).
 CACHE_KEYS = ("points", "colors", "instance", "boxes", "labels", "symmetry")
 

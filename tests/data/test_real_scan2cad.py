@@ -13,7 +13,13 @@ from scipy.spatial.transform import Rotation
 
 from eon.data.classes import SCAN2CAD_CLASSES, SYMMETRY_INFINITE, SYMMETRY_NONE, SYMMETRY_TWO_FOLD
 from eon.data.prepare import default_splits_dir, prepare_scannet
-from eon.data.scan2cad import ShapeNetClassMap, ScanNetScan2CAD, load_scan2cad_annotations, scan2cad_boxes
+from eon.data.scan2cad import (
+    ShapeNetClassMap,
+    ScanNetScan2CAD,
+    load_scan2cad_annotations,
+    scan2cad_boxes,
+    scan2cad_mean_sizes,
+)
 from eon.data.scannet import read_ply_vertices
 from eon.geometry.boxes import points_in_boxes, points_to_box_frame
 
@@ -215,3 +221,16 @@ def test_prepare_applies_the_axis_alignment_to_points_and_boxes(tmp_path):
     np.testing.assert_allclose(scene["points"][:, 0].numpy(), -xyz[:, 1] + 2.5, atol=1e-5)
     counts = torch.bincount(scene["instance"] + 1, minlength=8)[1:]
     assert (counts >= 300).all(), counts.tolist()
+
+
+def test_mean_sizes_follow_our_box_axes(sample):
+    """dx is the front axis: thin for displays and bookshelves, and the sample trash bin agrees."""
+    _, _, _, boxes, labels, _ = sample
+    means = scan2cad_mean_sizes(SPLITS / "scan2cad" / "mean_size.npy")
+    assert means.shape == (10, 3)
+    for name in ("display", "bookshelf"):
+        row = means[SCAN2CAD_CLASSES.index(name)]
+        assert row[0] < 0.5 * row[1], name
+    trash = SCAN2CAD_CLASSES.index("trash_bin")
+    box = boxes[labels == trash][0]
+    assert (box[3] < box[4]) == bool(means[trash, 0] < means[trash, 1])
