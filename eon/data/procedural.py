@@ -225,7 +225,8 @@ def _display(rng):
     base_d, lift = rng.uniform(0.15, 0.25), rng.uniform(0.05, 0.15)
     x1 = base_d / 2  # the screen is the front face, at the front of the box
     s.box((x1 - panel_t, -hy, lift), (x1, hy, lift + panel_h))
-    s.box((x1 - panel_t - 0.04, -hy * 0.3, lift + panel_h * 0.2), (x1 - panel_t, hy * 0.3, lift + panel_h * 0.7), "xyYzZ")
+    back_z = (lift + panel_h * 0.2, lift + panel_h * 0.7)  # housing behind the panel
+    s.box((x1 - panel_t - 0.04, -hy * 0.3, back_z[0]), (x1 - panel_t, hy * 0.3, back_z[1]), "xyYzZ")
     s.box((-base_d / 2 + 0.02, -0.03, 0.01), (-base_d / 2 + 0.05, 0.03, lift + panel_h * 0.5), "xXyY")  # neck
     s.box((-base_d / 2, -min(hy, 0.15), 0), (base_d / 2, min(hy, 0.15), 0.015), "xXyYZ")  # base
     return s, SYMMETRY_NONE
@@ -528,11 +529,16 @@ class ProceduralIndoor(Dataset):
         if split not in SPLITS:
             raise ValueError(f"ProceduralIndoor: unknown split {split!r}; choose one of {SPLITS}")
         if orientation not in ("layout", "uniform"):
-            raise ValueError(f"ProceduralIndoor: unknown orientation {orientation!r}; choose 'layout' or 'uniform'")
+            raise ValueError(f"ProceduralIndoor: unknown orientation {orientation!r}; use 'layout' or 'uniform'")
         if split == "unusual" and orientation != "layout":
-            raise ValueError("ProceduralIndoor: the 'unusual' split defines its own orientations; use orientation='layout'")
+            raise ValueError(
+                "ProceduralIndoor: the 'unusual' split defines its own orientations; use orientation='layout'"
+            )
         if num_scenes < 0 or noise < 0 or density <= 0:
-            raise ValueError(f"ProceduralIndoor: need num_scenes >= 0, noise >= 0, density > 0 (got {num_scenes}, {noise}, {density})")
+            raise ValueError(
+                f"ProceduralIndoor: need num_scenes >= 0, noise >= 0, density > 0 "
+                f"(got {num_scenes}, {noise}, {density})"
+            )
         self.split, self.num_scenes, self.seed = split, int(num_scenes), int(seed)
         self.mode = "unusual" if split == "unusual" else orientation
         self.occlusion, self.noise, self.density = occlusion, float(noise), float(density)
@@ -575,7 +581,8 @@ class ProceduralIndoor(Dataset):
         c, s = np.cos(poses[:, 2])[owner], np.sin(poses[:, 2])[owner]
         points = np.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1], local[:, 2]], 1)
         points[:, :2] += poses[owner, :2]
-        normals = np.stack([c * normals[:, 0] - s * normals[:, 1], s * normals[:, 0] + c * normals[:, 1], normals[:, 2]], 1)
+        nx, ny = normals[:, 0], normals[:, 1]
+        normals = np.stack([c * nx - s * ny, s * nx + c * ny, normals[:, 2]], 1)
 
         boxes = []
         for k, (cls, shape, symmetry, x, y, yaw) in enumerate(objects):
