@@ -40,6 +40,8 @@ class PrepareReport:
         lines += [f"  failed {scene}: {reason}" for scene, reason in self.failed.items()]
         return "\n".join(lines)
 
+    __str__ = summary
+
 
 def default_splits_dir() -> Path:
     """Dataset metadata folder: ``$EON_SPLITS``, else ``<repo>/../shared/data/splits``."""

@@ -193,7 +193,7 @@ def test_prepare_goes_on_past_a_broken_scene_and_restarts(tmp_path):
     assert report.written == ["scene0470_00"]
     assert list(report.failed) == ["scene0471_00"]
     assert "scene0471_00_vh_clean_2.ply: truncated PLY" in report.failed["scene0471_00"]
-    assert "scene0471_00" in report.summary()
+    assert "1 written, 0 already done, 1 failed" in str(report) and "scene0471_00" in str(report)
     assert sorted(p.name for p in out.glob("*.npz")) == ["scene0470_00.npz"]  # no temp files left
 
     again = prepare_scannet(scans, annotation, out, SPLITS, progress=False)
