@@ -335,16 +335,27 @@ def _overlap(a: np.ndarray, b: np.ndarray, margin: float) -> bool:
 
 
 class _Room:
-    """Free-space bookkeeping: footprints already placed and the room's walls."""
+    """Free-space bookkeeping: the room's half sizes and the footprints placed so far."""
 
     def __init__(self, width: float, length: float):
         self.half = np.array([width / 2, length / 2])
         self.footprints: list[np.ndarray] = []
+        self._circles = np.zeros((0, 3))  # bounding circle (x, y, r) of every footprint
+
+    def add(self, corners: np.ndarray) -> None:
+        self.footprints.append(corners)
+        centre = corners.mean(0)
+        radius = np.linalg.norm(corners - centre, axis=1).max()
+        self._circles = np.concatenate([self._circles, [[*centre, radius]]])
 
     def fits(self, corners: np.ndarray, margin: float = 0.05) -> bool:
         if (np.abs(corners) > self.half - 0.01).any():
             return False
-        return not any(_overlap(corners, other, margin) for other in self.footprints)
+        centre = corners.mean(0)
+        radius = np.linalg.norm(corners - centre, axis=1).max()
+        # only footprints whose bounding circles come close need the exact test
+        near = np.linalg.norm(self._circles[:, :2] - centre, axis=1) < self._circles[:, 2] + radius + margin
+        return not any(_overlap(corners, self.footprints[k], margin) for k in np.flatnonzero(near))
 
     def against(self, lo, hi, point, normal, delta: float, gap: float):
         """Place so the footprint's nearest side is ``gap`` from the line through ``point``
@@ -412,7 +423,7 @@ def _place_objects(rng, mode: str, room: _Room, classes: list[int], groups: list
                 break
         if pose is None:
             continue
-        room.footprints.append(corners)
+        room.add(corners)
         if cls == TABLE:
             table_spots[j] = (*pose, lo, hi)
         placed.append((cls, shape, symmetry, *pose))
@@ -478,7 +489,7 @@ def _background(rng, room: _Room, height: float, num_clutter: int) -> _Shape:
             x, y = rng.uniform(-1, 1, 2) * (room.half - 0.3)
             corners = _footprint(-size / 2, size / 2, x, y, 0.0)  # clutter is axis-aligned in the room
             if room.fits(corners, margin=0.03):
-                room.footprints.append(corners)
+                room.add(corners)
                 if not round_blob:
                     s.box((x - size[0] / 2, y - size[1] / 2, 0), (x + size[0] / 2, y + size[1] / 2, size[2]), "xXyYZ")
                 else:
@@ -632,17 +643,15 @@ class ProceduralIndoor(Dataset):
         for _ in range(30):
             xy = rng.uniform(-1, 1, 2) * (room.half - 0.5)
             probe = xy + np.array([[-0.4, -0.4], [0.4, -0.4], [0.4, 0.4], [-0.4, 0.4]])
-            if not any(_overlap(probe, f, 0.0) for f in room.footprints):
+            if room.fits(probe, margin=0.0):
                 break
         return np.array([xy[0], xy[1], min(rng.uniform(1.3, 1.8), height - 0.2)])
 
 
 def _inside_any(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     """bool [M]: the point is inside at least one box [K,7] (room frame, float64)."""
-    inside = np.zeros(len(points), dtype=bool)
-    for cx, cy, cz, dx, dy, dz, yaw in boxes:
-        d = points - np.array([cx, cy, cz])
-        c, s = math.cos(yaw), math.sin(yaw)
-        lx, ly = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
-        inside |= (np.abs(lx) <= dx / 2) & (np.abs(ly) <= dy / 2) & (np.abs(d[:, 2]) <= dz / 2)
-    return inside
+    d = points[:, None, :] - boxes[None, :, :3]  # [M,K,3]
+    c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
+    lx, ly = c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0]
+    half = boxes[:, 3:6] / 2
+    return ((np.abs(lx) <= half[:, 0]) & (np.abs(ly) <= half[:, 1]) & (np.abs(d[..., 2]) <= half[:, 2])).any(1)

@@ -24,30 +24,28 @@ from eon.nn.mlp import SharedMLP
 from eon.ops import ball_query, farthest_point_sample, gather
 
 
-def region_orientation_mode(
-    member_orientation: Tensor, member_weight: Tensor, member_probs: Tensor, num_rotations: int
-) -> Tensor:
+def region_orientation_mode(member_votes: Tensor, member_weight: Tensor, member_probs: Tensor) -> Tensor:
     """Mode orientation of each region.
 
-    member_orientation long [B,R,k] (g~ of each member), member_weight bool [B,R,k] (members that
-    vote: valid foreground members), member_probs [B,R,k,G] (softmax of the members' orientation
-    logits). Returns long [B,R]: the bin with the most weighted members, ties broken by the larger
-    summed probability (a first-index tie break would not rotate with the scene). Regions
-    without any weighted member take the mode over all their members.
+    member_votes [B,R,k,G]: each member's orientation as a one-hot of its g~ (uniform over exact
+    ties, `eon.modules.suspension.orientation_weights`); member_weight bool [B,R,k]: members that
+    vote (valid foreground members); member_probs [B,R,k,G]: softmax of the members' orientation
+    logits. Returns long [B,R]: the bin with the most votes, ties broken by the larger summed
+    probability (a first-index tie break would not rotate with the scene). Regions without any
+    voting member take the mode over all their members.
     """
-    one_hot = torch.nn.functional.one_hot(member_orientation, num_rotations).to(member_probs.dtype)
     empty = ~member_weight.any(dim=-1, keepdim=True)
     weight = (member_weight | empty).to(member_probs.dtype).unsqueeze(-1)  # [B,R,k,1]
-    counts = (one_hot * weight).sum(dim=-2)  # [B,R,G] integers
-    prob_sum = (member_probs * weight).sum(dim=-2)  # [B,R,G] in [0, k]
-    # counts are integers and prob_sum / (k + 1) < 1: argmax orders by (count, prob_sum)
-    score = counts + prob_sum / (member_orientation.shape[-1] + 1)
-    return score.argmax(dim=-1)
+    counts = (member_votes * weight).sum(dim=-2)  # [B,R,G]
+    prob_sum = (member_probs * weight).sum(dim=-2)  # [B,R,G]
+    is_mode = counts == counts.amax(dim=-1, keepdim=True)
+    return prob_sum.masked_fill(~is_mode, -torch.inf).argmax(dim=-1)
 
 
 class VoteAggregation(TensorDictModuleBase):
-    """Reads (vote, xyz) [B,S,3], (vote, features) [B,S,C], (seed, xyz), (seed, orientation);
-    with ``use_orientation`` also (seed, orientation_logits) [B,S,G] and (seed, foreground_prob).
+    """Reads (vote, xyz) [B,S,3], (vote, features) [B,S,C], (seed, xyz); with
+    ``use_orientation`` also (seed, orientation_weights), (seed, orientation_logits) [B,S,G] and
+    (seed, foreground_prob) [B,S].
 
     Writes (region, xyz) [B,R,3] scene frame, (region, orientation) long [B,R], (region, features)
     [B,R,C'] invariant, (region, members) long [B,R,k] vote indices, (region, member_count) [B,R].
@@ -76,9 +74,9 @@ class VoteAggregation(TensorDictModuleBase):
         self.mlp = SharedMLP((in_channels + 3, *mlp))
         self.out_channels = mlp[-1]
         self.register_buffer("rotations", group_matrices(num_rotations), persistent=False)
-        self.in_keys = [("vote", "xyz"), ("vote", "features"), ("seed", "xyz"), ("seed", "orientation")]
+        self.in_keys = [("vote", "xyz"), ("vote", "features"), ("seed", "xyz")]
         if use_orientation:
-            self.in_keys += [("seed", "orientation_logits"), ("seed", "foreground_prob")]
+            self.in_keys += [("seed", "orientation_weights"), ("seed", "orientation_logits"), ("seed", "foreground_prob")]
         self.out_keys = [
             ("region", "xyz"),
             ("region", "orientation"),
@@ -97,12 +95,11 @@ class VoteAggregation(TensorDictModuleBase):
         members, count = ball_query(vote_xyz.detach(), region_xyz.detach(), self.radius, self.num_samples)
 
         if self.use_orientation:
-            member_orientation = gather(td["seed", "orientation"], members)
             valid = torch.arange(self.num_samples, device=members.device) < count.unsqueeze(-1)
-            foreground = gather(td["seed", "foreground_prob"], members) > 0.5
+            foreground = gather(td["seed", "foreground_prob"].detach(), members) > 0.5
             probs = torch.softmax(td["seed", "orientation_logits"].detach(), dim=-1)
             orientation = region_orientation_mode(
-                member_orientation, valid & foreground, gather(probs, members), self.num_rotations
+                gather(td["seed", "orientation_weights"], members), valid & foreground, gather(probs, members)
             )
         else:
             orientation = torch.zeros(region_xyz.shape[:2], dtype=torch.long, device=region_xyz.device)

@@ -8,6 +8,13 @@ For a seed with equivariant feature f [C,G]:
 The authors blend the two cases by the predicted foreground probability p (``mode="soft"``,
 differentiable, the default): f_inv = p * f(g~) + (1 - p) * max_g f(g). ``mode="hard"`` uses p > 0.5.
 Rotating the scene by g_m rolls f by m, so g~ -> g~ + m and f_inv is unchanged.
+
+Exact ties. A seed whose neighbourhood gives every branch the same feature (e.g. no neighbour
+inside any kernel point's influence) scores all orientations equally; a first-index arg-max would
+then not rotate with the scene. Such a seed's orientation is the uniform distribution over its
+tied maxima: ``(seed, orientation_weights)`` [B,S,G] is one-hot for a unique maximum and uniform
+over exact ties, and the object-frame feature and the votes average over it. The set of exact
+maxima rolls with the scene, so the contract holds for every seed.
 """
 
 from __future__ import annotations
@@ -43,12 +50,17 @@ class OrientationHeads(nn.Module):
         return foreground_logits, orientation_logits
 
 
-def suspend(features_eqv: Tensor, orientation: Tensor, foreground_prob: Tensor) -> Tensor:
-    """Object-frame invariant features [B,S,C] from features_eqv [B,S,C,G], orientation long [B,S]
-    and foreground probability [B,S] in [0,1] (1/0 for the hard rule)."""
-    channels = features_eqv.shape[-2]
-    index = orientation[..., None, None].expand(*orientation.shape, channels, 1)
-    object_frame = torch.gather(features_eqv, -1, index).squeeze(-1)
+def orientation_weights(logits: Tensor) -> Tensor:
+    """[...,G]: one-hot of the arg-max, uniform over exactly tied maxima (see module doc)."""
+    is_max = (logits == logits.amax(dim=-1, keepdim=True)).to(logits.dtype)
+    return is_max / is_max.sum(dim=-1, keepdim=True)
+
+
+def suspend(features_eqv: Tensor, weights: Tensor, foreground_prob: Tensor) -> Tensor:
+    """Object-frame invariant features [B,S,C] from features_eqv [B,S,C,G], orientation weights
+    [B,S,G] (one-hot of g~, see `orientation_weights`) and foreground probability [B,S] in [0,1]
+    (1/0 for the hard rule)."""
+    object_frame = (features_eqv * weights.unsqueeze(-2)).sum(dim=-1)
     pooled = features_eqv.amax(dim=-1)
     p = foreground_prob.unsqueeze(-1).to(features_eqv.dtype)
     return p * object_frame + (1.0 - p) * pooled
@@ -60,7 +72,9 @@ class Suspension(TensorDictModuleBase):
     Reads (seed, features_eqv) [B,S,C,G]; with an oracle also (seed, xyz), (seed, index),
     ``instance`` and (gt, ...). Writes (seed, foreground_logits) [B,S],
     (seed, orientation_logits) [B,S,G], (seed, orientation) long [B,S], (seed, foreground_prob)
-    [B,S] (the probability used by the decomposition) and (seed, features) [B,S,C] invariant.
+    [B,S] (the probability used by the decomposition), (seed, orientation_weights) [B,S,G] and
+    (seed, features) [B,S,C] invariant. (seed, orientation) is the arg-max of the weights, for
+    reading; the graph uses the weights.
 
     Oracles (paper's ablation): ``oracle_orientation`` replaces g~ of foreground seeds by the bin
     of their ground-truth box yaw; ``oracle_segmentation`` replaces p by the ground-truth
@@ -91,6 +105,7 @@ class Suspension(TensorDictModuleBase):
             ("seed", "foreground_logits"),
             ("seed", "orientation_logits"),
             ("seed", "orientation"),
+            ("seed", "orientation_weights"),
             ("seed", "foreground_prob"),
             ("seed", "features"),
         ]
@@ -102,21 +117,23 @@ class Suspension(TensorDictModuleBase):
                 f"suspension expects {self.num_rotations} group elements, seed features have {features_eqv.shape[-1]}"
             )
         foreground_logits, orientation_logits = self.heads(features_eqv)
-        orientation = orientation_logits.argmax(dim=-1)
+        weights = orientation_weights(orientation_logits.detach())
         prob = torch.sigmoid(foreground_logits)
         if self.mode == "hard":
             prob = (prob > 0.5).to(prob.dtype)
         if self.oracle_orientation or self.oracle_segmentation:
             labels = seed_labels(td, self.num_rotations)
             if self.oracle_orientation:
-                orientation = torch.where(labels["foreground"], labels["orientation_bin"], orientation)
+                truth = torch.nn.functional.one_hot(labels["orientation_bin"].clamp_min(0), self.num_rotations)
+                weights = torch.where(labels["foreground"].unsqueeze(-1), truth.to(weights.dtype), weights)
             if self.oracle_segmentation:
                 prob = labels["foreground"].to(prob.dtype)
         td.set(("seed", "foreground_logits"), foreground_logits)
         td.set(("seed", "orientation_logits"), orientation_logits)
-        td.set(("seed", "orientation"), orientation)
+        td.set(("seed", "orientation"), weights.argmax(dim=-1))
+        td.set(("seed", "orientation_weights"), weights)
         td.set(("seed", "foreground_prob"), prob)
-        td.set(("seed", "features"), suspend(features_eqv, orientation, prob))
+        td.set(("seed", "features"), suspend(features_eqv, weights, prob))
         return td
 
 
@@ -126,17 +143,21 @@ class InvariantPooling(TensorDictModuleBase):
     With a plain backbone (G = 1) this is VoteNet's seed stage; with an equivariant backbone it is
     the paper's ION ablation (invariant network: equivariant features reduced to invariants
     without an orientation hypothesis, so the boxes cannot rotate with the objects).
-    Writes (seed, orientation) long [B,S] zeros and (seed, features) [B,S,C].
+    Writes (seed, orientation) long [B,S] zeros, (seed, orientation_weights) [B,S,G] one-hot at
+    element 0, and (seed, features) [B,S,C].
     """
 
     def __init__(self):
         super().__init__()
         self.in_keys = [("seed", "features_eqv")]
-        self.out_keys = [("seed", "orientation"), ("seed", "features")]
+        self.out_keys = [("seed", "orientation"), ("seed", "orientation_weights"), ("seed", "features")]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         features_eqv = td["seed", "features_eqv"]
-        td.set(("seed", "orientation"), torch.zeros(features_eqv.shape[:-2], dtype=torch.long, device=features_eqv.device))
+        orientation = torch.zeros(features_eqv.shape[:-2], dtype=torch.long, device=features_eqv.device)
+        weights = torch.nn.functional.one_hot(orientation, features_eqv.shape[-1]).to(features_eqv.dtype)
+        td.set(("seed", "orientation"), orientation)
+        td.set(("seed", "orientation_weights"), weights)
         td.set(("seed", "features"), features_eqv.amax(dim=-1))
         return td
 

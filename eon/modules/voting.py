@@ -30,7 +30,8 @@ class VoteGenerator(nn.Module):
 
 
 class Voting(TensorDictModuleBase):
-    """Reads (seed, xyz) [B,S,3], (seed, features) [B,S,C], (seed, orientation) long [B,S].
+    """Reads (seed, xyz) [B,S,3], (seed, features) [B,S,C], (seed, orientation_weights) [B,S,G]
+    (one-hot of g~; uniform over exact ties, whose offsets are averaged).
 
     Writes (vote, xyz) [B,S,3] scene frame and (vote, features) [B,S,C] (L2-normalised, as
     VoteNet does before aggregation), (vote, offset) [B,S,3] scene-frame offsets.
@@ -41,14 +42,15 @@ class Voting(TensorDictModuleBase):
         self.generator = VoteGenerator(channels)
         self.num_rotations = num_rotations
         self.register_buffer("rotations", group_matrices(num_rotations), persistent=False)
-        self.in_keys = [("seed", "xyz"), ("seed", "features"), ("seed", "orientation")]
+        self.in_keys = [("seed", "xyz"), ("seed", "features"), ("seed", "orientation_weights")]
         self.out_keys = [("vote", "xyz"), ("vote", "features"), ("vote", "offset")]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         features = td["seed", "features"]
         offset_object, residual = self.generator(features)
-        rotation = self.rotations.to(offset_object.dtype)[td["seed", "orientation"]]  # [B,S,3,3]
-        offset = rotate_by_matrices(rotation, offset_object)
+        weights = td["seed", "orientation_weights"].to(offset_object.dtype)  # [B,S,G]
+        rotated = rotate_by_matrices(self.rotations.to(offset_object.dtype), offset_object.unsqueeze(-2))  # [B,S,G,3]
+        offset = (weights.unsqueeze(-1) * rotated).sum(dim=-2)
         vote_features = features + residual
         vote_features = vote_features / vote_features.norm(dim=-1, keepdim=True).clamp_min(1e-6)
         td.set(("vote", "xyz"), td["seed", "xyz"] + offset)

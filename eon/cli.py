@@ -1,0 +1,231 @@
+"""The `eon` command line. Each subcommand is a thin wrapper over a library function.
+
+Errors a user can fix (bad config, missing file, bad shapes, NaN points, a checkpoint that does
+not match the config) print one clear line and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+class UserError(Exception):
+    """A problem with the user's input, printed as one line."""
+
+
+def _experiment(args):
+    from eon.experiment import load_experiment
+
+    return load_experiment(args.config, args.overrides)
+
+
+def cmd_configs(args) -> int:
+    from eon.config import load_yaml
+    from eon.experiment import shipped_configs
+
+    for path in shipped_configs():
+        description = str(load_yaml(path).get("description", "")).strip().splitlines()
+        print(f"{path.stem:<36} {description[0] if description else ''}")
+    return 0
+
+
+def cmd_train(args) -> int:
+    from eon.pipeline import train
+    from eon.telemetry import open_telemetry
+
+    config = _experiment(args)
+    run_dir = Path(args.out or Path("runs") / config.name)
+    telemetry = open_telemetry(config.telemetry) if config.telemetry.enabled else None
+    try:
+        summary = train(config, run_dir, resume="auto" if args.resume else False, max_steps=args.max_steps,
+                        telemetry=telemetry)
+    finally:
+        if telemetry is not None:
+            telemetry.close()
+    print(f"trained {summary['step']} steps; run directory {run_dir}")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from eon.eval.indoor import format_table
+    from eon.experiment import class_names
+    from eon.pipeline import evaluate, eval_datasets, load_detector, write_json
+
+    config = _experiment(args)
+    detector = load_detector(config, args.checkpoint, device=args.device)
+    results = {}
+    for split, dataset in eval_datasets(config).items():
+        results[split] = evaluate(detector, dataset, config, max_scenes=args.max_scenes)
+        print(f"{config.name} on {config.data.dataset}/{split} ({len(dataset)} scenes)")
+        print(format_table(results[split], class_names(config.data), config.model.detector))
+    if args.out:
+        write_json(args.out, results)
+        print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_verify(args) -> int:
+    from eon.pipeline import load_detector
+    from eon.verify import probe_batch, verify
+
+    config = _experiment(args)
+    detector = load_detector(config, args.checkpoint)
+    n = args.rotations or (config.model.num_rotations if config.model.num_rotations > 1 else 4)
+    batch = probe_batch(config, args.scenes)
+    report = verify(detector, batch, n, tolerance=args.tolerance)
+    print(report.format(f"{config.name} ({config.model.detector}, {config.model.backbone} backbone)"))
+    return 0 if report.passed else 1
+
+
+def cmd_predict(args) -> int:
+    from eon.predict import predict_file
+
+    predict_file(args.checkpoint, args.input, out=args.out, config=args.config, rrd=args.rrd, ply=args.ply,
+                 overrides=args.overrides, score_threshold=args.score_threshold)
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from eon.demo import run_demo
+
+    run_demo(out_dir=Path(args.out), quick=args.quick)
+    return 0
+
+
+def cmd_prepare(args) -> int:
+    from eon.data.prepare import prepare_scannet
+
+    report = prepare_scannet(args.scans, args.scan2cad, args.out, splits_dir=args.splits)
+    print(report)
+    return 0 if not getattr(report, "failed", None) else 1
+
+
+def cmd_show(args) -> int:
+    from eon.data.show import show
+
+    path = show(args.dataset, index=args.index, out_rrd=args.out)
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_monitor(args) -> int:
+    from services.monitor import main as monitor_main
+
+    return monitor_main(args.monitor_args)
+
+
+def cmd_launch(args) -> int:
+    from eon.train.distributed import launch
+
+    argv = ["train", args.config, *args.overrides]
+    if args.out:
+        argv += ["--out", args.out]
+    if args.resume:
+        argv.append("--resume")
+    return launch(args.nproc, argv, max_restarts=args.max_restarts)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="eon", description="Rotationally equivariant 3D object detection (EON).")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def config_args(p, checkpoint: str | None = None):
+        p.add_argument("config", help="a config file or the name of a shipped config (`eon configs`)")
+        p.add_argument("overrides", nargs="*", help="key=value overrides, e.g. train.epochs=2")
+        if checkpoint == "required":
+            p.add_argument("--checkpoint", required=True)
+        elif checkpoint == "optional":
+            p.add_argument("--checkpoint", default=None, help="weights to load (default: random init)")
+
+    p = sub.add_parser("configs", help="list the shipped configs")
+    p.set_defaults(func=cmd_configs)
+
+    p = sub.add_parser("train", help="train a detector")
+    config_args(p)
+    p.add_argument("--out", help="run directory (default runs/<config name>)")
+    p.add_argument("--resume", action="store_true", help="continue from the run directory's last checkpoint")
+    p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("eval", help="evaluate a checkpoint (mAP@0.25/0.5)")
+    config_args(p, "required")
+    p.add_argument("--out", help="write the metrics JSON here")
+    p.add_argument("--max-scenes", type=int, default=None)
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("verify", help="check the equivariance contract of a model")
+    config_args(p, "optional")
+    p.add_argument("--scenes", type=int, default=2, help="procedural scenes to test")
+    p.add_argument("--rotations", type=int, default=None, help="order N of the rotation group to test")
+    p.add_argument("--tolerance", type=float, default=1e-4)
+    p.set_defaults(func=cmd_verify)
+
+    p = sub.add_parser("predict", help="detect objects in a point cloud file")
+    p.add_argument("input", help=".ply/.pcd (open3d), .bin (float32 Nx(3+F)) or .npy point cloud")
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--config", default=None, help="config (default: the one stored with the checkpoint)")
+    p.add_argument("--out", default=None, help="boxes JSON (default: print)")
+    p.add_argument("--rrd", default=None, help="also write a rerun recording")
+    p.add_argument("--ply", default=None, help="also write a PLY of the box wireframes")
+    p.add_argument("--score-threshold", type=float, default=0.3)
+    p.add_argument("overrides", nargs="*", help="key=value config overrides")
+    p.set_defaults(func=cmd_predict)
+
+    p = sub.add_parser("demo", help="train EON-VoteNet and VoteNet on procedural scenes and compare")
+    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--quick", action="store_true", help="a much shorter run (smoke test)")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("prepare", help="prepare a real dataset")
+    prep = p.add_subparsers(dest="dataset", required=True)
+    q = prep.add_parser("scannet", help="ScanNetV2 scans + Scan2CAD annotations -> per-scene cache")
+    q.add_argument("--scans", required=True, help="folder with scene*/scene*_vh_clean_2.ply")
+    q.add_argument("--scan2cad", required=True, help="Scan2CAD full_annotations.json")
+    q.add_argument("--out", required=True)
+    q.add_argument("--splits", default=None, help="splits folder (default: the shipped metadata)")
+    q.set_defaults(func=cmd_prepare)
+
+    p = sub.add_parser("show", help="write a rerun recording of a dataset scene with its boxes")
+    p.add_argument("dataset", help="dataset folder or info file, or 'procedural'")
+    p.add_argument("--index", type=int, default=0)
+    p.add_argument("--out", default="scene.rrd")
+    p.set_defaults(func=cmd_show)
+
+    p = sub.add_parser("monitor", help="watch training runs live (zenoh -> rerun)", add_help=False)
+    p.add_argument("monitor_args", nargs=argparse.REMAINDER)
+    p.set_defaults(func=cmd_monitor)
+
+    p = sub.add_parser("launch", help="distributed training with torchrun")
+    p.add_argument("--nproc", type=int, required=True)
+    p.add_argument("--max-restarts", type=int, default=0)
+    p.add_argument("--out", default=None)
+    p.add_argument("--resume", action="store_true")
+    config_args(p)
+    p.set_defaults(func=cmd_launch)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from eon.config import ConfigError
+    from eon.train.checkpoint import CheckpointError
+
+    try:
+        return int(args.func(args) or 0)
+    except (UserError, ConfigError, CheckpointError, FileNotFoundError) as err:
+        print(f"eon {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except ValueError as err:
+        # library input validation (bad shapes, NaN points, malformed files) raises ValueError
+        print(f"eon {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"eon {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,275 @@
+"""An experiment = one YAML file in configs/: data, model, loss, training, evaluation, telemetry.
+
+Each section maps one-to-one onto the constructor arguments of what it builds:
+``model`` -> `eon.detectors.DetectorConfig`, ``loss`` -> `LossConfig`, ``train`` ->
+`eon.train.TrainConfig`, ``telemetry`` -> `eon.telemetry.TelemetryConfig`, ``data`` ->
+`DataConfig` below (the dataset and its transforms). `load_experiment` validates the file (an
+unknown or mistyped key is an error naming it and the file) and applies ``key=value`` overrides.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import torch
+
+from eon.config import ConfigError, apply_overrides, from_dict, load_yaml, to_dict
+from eon.detectors.config import DetectorConfig, LossConfig
+from eon.telemetry.config import TelemetryConfig
+from eon.train.trainer import TrainConfig
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+@dataclass
+class ProceduralDataConfig:
+    """Arguments of `eon.data.procedural.ProceduralIndoor` (besides split and transform)."""
+
+    num_train_scenes: int = 2000
+    num_val_scenes: int = 200
+    seed: int = 0
+    orientation: Literal["layout", "uniform"] = "layout"
+    occlusion: bool = True
+    noise: float = 0.01
+    density: float = 450.0
+
+    def __post_init__(self):
+        if self.num_train_scenes < 1 or self.num_val_scenes < 1:
+            raise ValueError("num_train_scenes and num_val_scenes must be >= 1")
+
+
+@dataclass
+class AugmentConfig:
+    """Training-time transforms (VoteNet's, plus the paper's ObjAug). Angles in degrees."""
+
+    flip: bool = True
+    rotate_degrees: float = 5.0
+    scale: tuple[float, float] | None = None
+    object_rotation_degrees: float = 0.0  # ObjAug: rotate each object about its own axis; 0 = off
+
+    def __post_init__(self):
+        if self.rotate_degrees < 0 or self.object_rotation_degrees < 0:
+            raise ValueError("rotation ranges must be >= 0 degrees")
+        if self.scale is not None and not 0 < self.scale[0] <= self.scale[1]:
+            raise ValueError(f"scale must be (low, high) with 0 < low <= high, got {self.scale}")
+
+
+@dataclass
+class DataConfig:
+    """Which dataset, how scenes are resampled, and the training augmentation.
+
+    dataset: ``procedural`` (embedded default), ``scannet_scan2cad`` (``root`` = the folder written
+    by ``eon prepare scannet``), ``sunrgbd`` (``root`` = VoteNet's preprocessed folder),
+    ``scannet18`` (``root`` = an mmdet3d info .pkl; axis-aligned boxes).
+    eval_splits: procedural ``val`` and/or ``unusual`` (orientations unusual for the layout).
+    """
+
+    dataset: Literal["procedural", "scannet_scan2cad", "sunrgbd", "scannet18"] = "procedural"
+    root: str | None = None
+    num_points: int = 40000
+    max_objects: int = 64
+    use_color: bool = False
+    procedural: ProceduralDataConfig = field(default_factory=ProceduralDataConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    eval_splits: tuple[str, ...] = ("val",)
+
+    def __post_init__(self):
+        if self.num_points < 1 or self.max_objects < 1:
+            raise ValueError("num_points and max_objects must be >= 1")
+        if self.dataset != "procedural" and not self.root:
+            raise ValueError(f"dataset {self.dataset!r} needs data.root (the dataset folder or file)")
+        allowed = ("val", "unusual") if self.dataset == "procedural" else ("train", "val", "test")
+        for split in self.eval_splits:
+            if split not in allowed:
+                raise ValueError(f"eval split {split!r} is not one of {allowed} for dataset {self.dataset!r}")
+
+    @property
+    def feature_channels(self) -> int:
+        """Input feature width after the transforms: height (+ RGB when use_color)."""
+        return 1 + (3 if self.use_color else 0)
+
+
+@dataclass
+class EvalConfig:
+    batch_size: int = 4
+    iou_thresholds: tuple[float, ...] = (0.25, 0.5)
+    every_epochs: int = 0  # evaluate during training every this many epochs (0: only by `eon eval`)
+
+    def __post_init__(self):
+        if self.batch_size < 1 or not self.iou_thresholds or not all(0 < t < 1 for t in self.iou_thresholds):
+            raise ValueError("eval batch_size must be >= 1 and IoU thresholds in (0, 1)")
+
+
+@dataclass
+class ExperimentConfig:
+    name: str = "experiment"
+    description: str = ""
+    data: DataConfig = field(default_factory=DataConfig)
+    model: DetectorConfig = field(default_factory=DetectorConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    telemetry: TelemetryConfig = field(default_factory=lambda: TelemetryConfig(enabled=False))
+
+    def __post_init__(self):
+        if self.model.input_features != self.data.feature_channels:
+            raise ValueError(
+                f"model.input_features={self.model.input_features} but the data gives "
+                f"{self.data.feature_channels} feature channel(s) (height{' + RGB' if self.data.use_color else ''})"
+            )
+
+
+def resolve_config_path(name_or_path: str | Path) -> Path:
+    """A config file path, or the name of a shipped config (``eon configs`` lists them)."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    for candidate in (CONFIG_DIR / name_or_path, CONFIG_DIR / f"{name_or_path}.yaml"):
+        if candidate.is_file():
+            return candidate
+    raise ConfigError(f"{name_or_path}: config file not found (nor a shipped config of that name; see `eon configs`)")
+
+
+def load_experiment(name_or_path: str | Path, overrides: list[str] = ()) -> ExperimentConfig:
+    path = resolve_config_path(name_or_path)
+    data = apply_overrides(load_yaml(path), list(overrides))
+    return from_dict(ExperimentConfig, data, source=str(path))
+
+
+def experiment_from_dict(data: dict, source: str = "<config>") -> ExperimentConfig:
+    return from_dict(ExperimentConfig, data, source=source)
+
+
+def shipped_configs() -> list[Path]:
+    return sorted(CONFIG_DIR.glob("*.yaml"))
+
+
+# ---------------------------------------------------------------------------------------------
+# datasets
+
+
+def class_names(data: DataConfig) -> tuple[str, ...]:
+    if data.dataset in ("procedural", "scannet_scan2cad"):
+        from eon.data.classes import SCAN2CAD_CLASSES
+
+        return SCAN2CAD_CLASSES
+    if data.dataset == "sunrgbd":
+        from eon.data.sunrgbd import SUNRGBD_CLASSES
+
+        return SUNRGBD_CLASSES
+    from eon.data.scannet import SCANNET18_CLASSES
+
+    return SCANNET18_CLASSES
+
+
+def scene_transform(data: DataConfig, train: bool):
+    """The per-scene transform: resample to ``num_points``, (augment when training), height feature.
+
+    Random steps draw from torch's global generator, which `SeededScenes` seeds per (seed, epoch,
+    scene index): the same scene gets the same draw whatever order or process loads it (so a
+    resumed run, an evaluation and a DDP rank all see identical scenes).
+    """
+    from eon.data import transforms as T
+
+    steps = [T.ResamplePoints(data.num_points)]
+    if train:
+        aug = data.augment
+        if aug.object_rotation_degrees > 0:
+            steps.append(T.ObjectRotationAugmentation(math.radians(aug.object_rotation_degrees)))
+        if aug.flip:
+            steps.append(T.RandomFlip())
+        if aug.rotate_degrees > 0:
+            steps.append(T.RandomYawRotation(math.radians(aug.rotate_degrees)))
+        if aug.scale is not None:
+            steps.append(T.RandomScale(*aug.scale))
+    if not data.use_color:
+        steps.append(T.DropFeatures())
+    steps.append(T.HeightFeature())
+    return T.Compose(steps)
+
+
+def build_dataset(data: DataConfig, split: str, train: bool):
+    """The dataset of ``split`` with its transform (training augmentation when ``train``).
+
+    Wrap it in `eon.train.trainer.SeededScenes` (the trainer does) for reproducible draws."""
+    transform = scene_transform(data, train)
+    if data.dataset == "procedural":
+        from eon.data.procedural import ProceduralIndoor
+
+        p = data.procedural
+        num = p.num_train_scenes if split == "train" else p.num_val_scenes
+        return ProceduralIndoor(
+            split, num, seed=p.seed, orientation=p.orientation, occlusion=p.occlusion, noise=p.noise,
+            density=p.density, transform=transform,
+        )
+    if data.dataset == "scannet_scan2cad":
+        from eon.data.scan2cad import ScanNetScan2CAD
+
+        return _Transformed(ScanNetScan2CAD(data.root, split), transform)
+    if data.dataset == "sunrgbd":
+        from eon.data.sunrgbd import SunRGBDVoteNet
+
+        return _Transformed(SunRGBDVoteNet(Path(data.root) / split), transform)
+    from eon.data.scannet import ScanNetMMDet3D
+
+    return _Transformed(ScanNetMMDet3D(data.root), transform)
+
+
+class _Transformed(torch.utils.data.Dataset):
+    def __init__(self, dataset, transform):
+        self.dataset, self.transform = dataset, transform
+        self.classes = getattr(dataset, "classes", None)
+
+    def __len__(self):
+        return len(self.dataset)
+
+    def __getitem__(self, index):
+        return self.transform(self.dataset[index])
+
+
+def mean_sizes(data: DataConfig) -> torch.Tensor:
+    """[C,3] mean box sizes of the dataset's classes (the size clusters of the box coder)."""
+    if data.dataset == "procedural":
+        from eon.data.classes import PROCEDURAL_MEAN_SIZES
+
+        return PROCEDURAL_MEAN_SIZES.clone()
+    if data.dataset == "scannet_scan2cad":
+        import numpy as np
+
+        from eon.data.prepare import default_splits_dir
+
+        # mean_size.npy rows: the 9 classes, bag, printer, lamp, others (splits README)
+        table = np.load(default_splits_dir() / "scan2cad" / "mean_size.npy")
+        return torch.as_tensor(table[[0, 1, 2, 3, 4, 5, 6, 7, 8, 12]], dtype=torch.float32)
+    return estimate_mean_sizes(build_dataset(data, "train", train=False), len(class_names(data)))
+
+
+def estimate_mean_sizes(dataset, num_classes: int, max_scenes: int = 500) -> torch.Tensor:
+    """[C,3] mean gt box size per class over (up to ``max_scenes``) scenes; 1 m where a class is absent."""
+    total = torch.zeros(num_classes, 3)
+    count = torch.zeros(num_classes)
+    for i in range(min(len(dataset), max_scenes)):
+        gt = dataset[i]["gt"]
+        total.index_add_(0, gt["labels"], gt["boxes"][:, 3:6].float())
+        count.index_add_(0, gt["labels"], torch.ones(len(gt["labels"])))
+    return torch.where(count[:, None] > 0, total / count.clamp_min(1)[:, None], torch.ones(num_classes, 3))
+
+
+def build_model(config: ExperimentConfig):
+    """(detector graph, loss module) for the experiment."""
+    from eon.detectors import build_detector, build_loss
+
+    names = class_names(config.data)
+    if config.model.num_classes != len(names):
+        raise ConfigError(
+            f"model.num_classes={config.model.num_classes} but dataset {config.data.dataset!r} has {len(names)} classes"
+        )
+    detector = build_detector(config.model, mean_sizes(config.data))
+    return detector, build_loss(config.model, config.loss, detector)
+
+
+def config_dict(config: ExperimentConfig) -> dict:
+    return to_dict(config)
