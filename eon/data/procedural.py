@@ -648,10 +648,25 @@ class ProceduralIndoor(Dataset):
         return np.array([xy[0], xy[1], min(rng.uniform(1.3, 1.8), height - 0.2)])
 
 
-def _inside_any(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+def _inside_any(points: np.ndarray, boxes: np.ndarray, cell: float = 0.1) -> np.ndarray:
     """bool [M]: the point is inside at least one box [K,7] (room frame, float64)."""
-    d = points[:, None, :] - boxes[None, :, :3]  # [M,K,3]
+    inside = np.zeros(len(points), dtype=bool)
+    if len(points) == 0 or len(boxes) == 0:
+        return inside
+    # cheap prefilter: a bird's-eye grid marking the cells under each box's bounding rectangle
+    origin = points[:, :2].min(0)
+    ij = ((points[:, :2] - origin) / cell).astype(np.int64)
+    grid = np.zeros(ij.max(0) + 2, dtype=bool)
+    reach = 0.5 * np.abs(boxes[:, 3:5]).sum(1)  # half the footprint's diagonal bound
+    for (cx, cy), r in zip(boxes[:, :2], reach):
+        i0, j0 = np.maximum(((np.array([cx, cy]) - r - origin) / cell).astype(np.int64), 0)
+        i1, j1 = ((np.array([cx, cy]) + r - origin) / cell).astype(np.int64) + 1
+        grid[i0:i1, j0:j1] = True
+    candidates = np.flatnonzero(grid[ij[:, 0], ij[:, 1]])
+    d = points[candidates, None, :] - boxes[None, :, :3]  # [C,K,3]
     c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
     lx, ly = c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0]
     half = boxes[:, 3:6] / 2
-    return ((np.abs(lx) <= half[:, 0]) & (np.abs(ly) <= half[:, 1]) & (np.abs(d[..., 2]) <= half[:, 2])).any(1)
+    within = (np.abs(lx) <= half[:, 0]) & (np.abs(ly) <= half[:, 1]) & (np.abs(d[..., 2]) <= half[:, 2])
+    inside[candidates] = within.any(1)
+    return inside
