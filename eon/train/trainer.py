@@ -271,7 +271,7 @@ class Trainer:
         if path is not None:
             self.load(path)
         if self.dist.is_main:
-            self._prepare_run_dir(resumed=path is not None)
+            self._prepare_run_dir()
         self._publish("publish_config", self.resolved_config)
 
         previous_handlers = self._install_signal_handlers()
@@ -472,14 +472,14 @@ class Trainer:
             raise CheckpointError(f"checkpoint {path}: no such file (cannot resume)")
         return path
 
-    def _prepare_run_dir(self, resumed: bool) -> None:
+    def _prepare_run_dir(self) -> None:
         self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
         plain = json.loads(json.dumps(self.resolved_config, default=str))  # tuples -> lists etc.
         (self.run_dir / "config.yaml").write_text(yaml.safe_dump(plain, sort_keys=False))
-        if resumed:
-            # drop what the interrupted run logged after its last checkpoint: it is about to be redone
-            _keep_lines(self.run_dir / "metrics.jsonl", lambda r: r.get("step", 0) <= self.step)
-            _keep_lines(self.run_dir / "eval.jsonl", lambda r: r.get("epoch", 0) < self.epoch)
+        # drop what an interrupted run logged after its last checkpoint (all of it for a fresh
+        # run): it is about to be redone
+        _keep_lines(self.run_dir / "metrics.jsonl", lambda r: r.get("step", 0) <= self.step)
+        _keep_lines(self.run_dir / "eval.jsonl", lambda r: r.get("epoch", 0) < self.epoch)
 
     # ------------------------------------------------------------------ signals
 

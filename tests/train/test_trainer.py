@@ -181,6 +181,7 @@ class BrokenTelemetry:
         raise ConnectionError(name)
 
 
+@pytest.mark.filterwarnings("ignore:telemetry")
 def test_telemetry_failures_never_stop_training(tmp_path, reference):
     torch.manual_seed(0)
     telemetry = BrokenTelemetry()
