@@ -6,9 +6,10 @@ status and config (queryables), and writes to a rerun recording: metric curves, 
 the probe scene with GT and predicted boxes, and a log of workers joining and leaving, with the
 blueprints of ``dashboards.blueprints``. A malformed message is logged and skipped.
 
-Memory stays bounded: zenoh callbacks only push into two bounded queues (small messages, and a
-short one for probe scenes, which are large); when the monitor falls behind, new messages are
-dropped and counted in ``dropped``. Per-stream state is one status dict; the set of metric
+Memory stays bounded: messages wait in zenoh's native ring buffers (``queue_size`` per kind,
+8 for probe scenes, which are large), which drop the oldest when the monitor falls behind (a
+live view wants the latest); joins, leaves and query replies go through one bounded queue
+(overflow counted in ``dropped``). Per-stream state is one status dict; the set of metric
 names in the blueprint is capped.
 
 Run it with ``eon monitor`` or ``python -m services.monitor``.
@@ -103,11 +104,13 @@ class Monitor:
         if not isinstance(queue_size, int) or queue_size < 1:
             raise ValueError(f"queue_size must be a positive integer, got {queue_size!r}")
         self.save_path, self.viewer, self.query_timeout = save_path, viewer, query_timeout
-        self._small: queue.Queue = queue.Queue(maxsize=queue_size)
-        self._large: queue.Queue = queue.Queue(maxsize=8)  # probe scenes: ~12 B per point
+        self.queue_size = queue_size
+        self._events: queue.Queue = queue.Queue(maxsize=1000)  # joins, leaves, query replies
+        self._subs: list = []
+        self._turn = 0
         self._stop = threading.Event()
         self._session = self._rec = self._viewer_proc = None
-        self.received = self.handled = self.dropped = self.malformed = 0
+        self.handled = self.dropped = self.malformed = 0
         self.streams: dict[tuple[str, int], dict] = {}  # (run, rank) -> {"alive", "status"}
         self.metric_names: set[str] = set()
         self._blueprint_dirty, self._blueprint_sent = True, 0.0
@@ -116,17 +119,15 @@ class Monitor:
 
     def _push(self, kind: str, key: str, data: bytes | None) -> None:
         """Called on zenoh threads: enqueue, never block."""
-        self.received += 1
-        target = self._large if kind == "boxes" else self._small
         try:
-            target.put_nowait((kind, key, data))
+            self._events.put_nowait((kind, key, data))
         except queue.Full:
             self.dropped += 1
 
-    def _on_sample(self, sample) -> None:
+    @staticmethod
+    def _item(sample) -> tuple[str, str, bytes]:
         key = str(sample.key_expr)
-        kind = key.rsplit("/", 1)[-1]
-        self._push(kind, key, sample.payload.to_bytes())
+        return key.rsplit("/", 1)[-1], key, sample.payload.to_bytes()
 
     def _on_liveliness(self, sample) -> None:
         import zenoh
@@ -137,7 +138,7 @@ class Monitor:
     def _on_reply(self, reply) -> None:
         sample = reply.ok
         if sample is not None:
-            self._on_sample(sample)
+            self._push(*self._item(sample))
 
     def _query(self, run: str, rank: int) -> None:
         for kind in ("status", "config"):
@@ -169,12 +170,14 @@ class Monitor:
             raise RuntimeError(
                 f"monitor cannot open zenoh (listen {self.listen}, connect {self.connect}): {err}"
             ) from err
-        self._subs = [
-            self._session.declare_subscriber(f"{prefix}/*", self._on_sample),
-            self._session.liveliness().declare_subscriber(
-                f"{prefix}/alive", self._on_liveliness, history=True
-            ),
+        ring = zenoh.handlers.RingChannel
+        self._subs = [self._session.declare_subscriber(f"{prefix}/boxes", ring(8))] + [
+            self._session.declare_subscriber(f"{prefix}/{kind}", ring(self.queue_size))
+            for kind in ("metrics", "eval", "status", "config")
         ]
+        self._liveliness = self._session.liveliness().declare_subscriber(
+            f"{prefix}/alive", self._on_liveliness, history=True
+        )
         log.info("monitor listening on %s, connecting to %s", self.listen, self.connect)
 
     # ------------------------------------------------------------ rerun side
@@ -238,18 +241,22 @@ class Monitor:
             self._blueprint_dirty, self._blueprint_sent = False, now
 
     def _next(self, timeout: float):
-        """Next message, probe scenes first (their queue is short), or None after timeout."""
-        try:
-            return self._large.get_nowait()
-        except queue.Empty:
-            pass
-        try:
-            return self._small.get(timeout=timeout)
-        except queue.Empty:
+        """Next message (events first, then the kinds in turn), or None after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while True:
             try:
-                return self._large.get_nowait()
+                return self._events.get_nowait()
             except queue.Empty:
+                pass
+            for i in range(len(self._subs)):
+                sub = self._subs[(self._turn + i) % len(self._subs)]
+                sample = sub.try_recv()
+                if sample is not None:
+                    self._turn += 1
+                    return self._item(sample)
+            if time.monotonic() >= deadline:
                 return None
+            time.sleep(0.002)
 
     def process(self, timeout: float = 0.05) -> bool:
         """Handle one message if one arrives within ``timeout``; False if none did."""

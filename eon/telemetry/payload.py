@@ -71,7 +71,7 @@ def encode_arrays(meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> 
 
 
 def decode_arrays(data: bytes, source: str = "payload") -> tuple[dict, dict[str, np.ndarray]]:
-    """Unpack the binary envelope into ``(meta, {name: array})``; arrays are read-only views."""
+    """Unpack the binary envelope into ``(meta, {name: array})`` (aligned, writable copies)."""
     data = bytes(data)
     start = len(MAGIC) + _HEADER_LEN.size
     if len(data) < start or data[: len(MAGIC)] != MAGIC:
@@ -99,8 +99,9 @@ def decode_arrays(data: bytes, source: str = "payload") -> tuple[dict, dict[str,
         nbytes = math.prod(shape) * np.dtype(dtype).itemsize
         if offset + nbytes > len(data):
             raise ValueError(f"{source}: array {name!r} is truncated")
-        arrays[name] = np.frombuffer(data, dtype=dtype, count=math.prod(shape), offset=offset)
-        arrays[name] = arrays[name].reshape(shape)
+        flat = np.frombuffer(data, dtype=dtype, count=math.prod(shape), offset=offset)
+        # A copy: the view may be misaligned (arrow/rerun refuse that) and would pin `data`.
+        arrays[name] = flat.reshape(shape).copy()
         offset += nbytes
     if offset != len(data):
         raise ValueError(f"{source}: {len(data) - offset} trailing bytes after the arrays")
