@@ -48,7 +48,6 @@ from eon.train.distributed import (
     any_rank,
     barrier,
     setup_distributed,
-    unwrap_model,
     wrap_model,
 )
 from eon.train.schedules import bn_momentum, set_bn_momentum, set_lr, step_lr

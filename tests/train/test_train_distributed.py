@@ -12,7 +12,7 @@ from eon.train.distributed import EpochSampler, dist_info_from_env, torchrun_com
 
 HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE))
-import dummy  # noqa: E402
+import train_dummy as dummy  # noqa: E402
 TIMEOUT_S = 150  # a 2-rank run takes ~10-20 s; bounded so a hang fails instead of blocking the suite
 
 
@@ -63,7 +63,7 @@ def _torchrun(run_dir, max_restarts=0, kill=()):
     # 10 scenes, 2 ranks, 2 per batch -> 3 steps per epoch, 6 in all; checkpoints at 3, 4, 6
     argv = [str(run_dir), "2", "0", "2", "4", *map(str, kill)]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), str(HERE.parents[1])])}
-    proc = subprocess.run(torchrun_command(2, argv, max_restarts, module="dummy"), env=env, cwd=HERE,
+    proc = subprocess.run(torchrun_command(2, argv, max_restarts, module="train_dummy"), env=env, cwd=HERE,
                           capture_output=True, text=True, timeout=TIMEOUT_S)
     assert proc.returncode == 0, proc.stderr[-4000:]
     return [json.loads(line) for line in (Path(run_dir) / "metrics.jsonl").read_text().splitlines()]

@@ -14,7 +14,7 @@ from eon.train.checkpoint import CheckpointError, load_checkpoint
 from eon.train.schedules import bn_momentum, step_lr
 
 sys.path.insert(0, str(Path(__file__).parent))
-import dummy  # noqa: E402
+import train_dummy as dummy  # noqa: E402
 
 VOLATILE = ("scenes_per_s", "memory_mb")
 

@@ -111,7 +111,7 @@ class KillingLoss(TinyLoss):
 
 
 def main() -> None:
-    """``python tests/train/dummy.py RUN_DIR EPOCHS DELAY_S [BATCH CHECKPOINT_EVERY [KILL_RANK KILL_CALL]]``.
+    """``python tests/train/train_dummy.py RUN_DIR EPOCHS DELAY_S [BATCH CHECKPOINT_EVERY [KILL_RANK KILL_CALL]]``.
 
     A fresh run (or, under a torchelastic restart, a resumed one) of the tiny model: killed from
     outside by the SIGTERM test, run under torchrun by the DDP tests.
