@@ -77,8 +77,9 @@ def ball_query_np(xyz: np.ndarray, centers: np.ndarray, r2: np.float32, radius: 
                   pair_budget: int = 1 << 22) -> tuple[np.ndarray, np.ndarray]:
     """Ball query of one cloud: xyz [P,3], centers [S,3] float32 -> (idx int64 [S,k], count [S]).
 
-    Pairs within a slightly enlarged radius come from k-d trees (centres in chunks, so at most
-    ``pair_budget`` pairs exist at a time); the float32 test ``d2 < r2`` then decides exactly.
+    Pairs within a slightly enlarged radius come from k-d trees, for runs of centres holding at
+    most ``pair_budget`` pairs (one run unless the balls are huge); the float32 test ``d2 < r2``
+    then decides exactly, and pairs are ordered by (centre, point index).
     """
     from scipy.spatial import cKDTree
 
@@ -88,16 +89,25 @@ def ball_query_np(xyz: np.ndarray, centers: np.ndarray, r2: np.float32, radius: 
     if num_centers == 0:
         return idx, count
     tree = cKDTree(xyz)
-    step = max(1, pair_budget // num)
-    for s0 in range(0, num_centers, step):
-        ctr = centers[s0:s0 + step]
-        pairs = cKDTree(ctr).sparse_distance_matrix(tree, radius * (1.0 + _SLACK), output_type="ndarray")
+    r_big = radius * (1.0 + _SLACK)
+    starts = [0]
+    if num_centers * num > pair_budget:
+        pairs_so_far = np.cumsum(tree.query_ball_point(centers, r_big, return_length=True))
+        while starts[-1] < num_centers:
+            used = pairs_so_far[starts[-1] - 1] if starts[-1] else 0
+            end = int(np.searchsorted(pairs_so_far, used + pair_budget, "right"))
+            starts.append(max(end, starts[-1] + 1))
+    else:
+        starts.append(num_centers)
+    for s0, s1 in zip(starts[:-1], starts[1:]):
+        ctr = centers[s0:s1]
+        pairs = cKDTree(ctr).sparse_distance_matrix(tree, r_big, output_type="ndarray")
         ci, pj = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
         d = ctr[ci] - xyz[pj]
         dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
         hit = (dx * dx + dy * dy + dz * dz) < r2
         ci, pj = ci[hit], pj[hit]
-        order = np.argsort(ci * num + pj, kind="stable")  # by centre, then point index
+        order = np.argsort(ci * num + pj)  # by centre, then point index
         ci, pj = ci[order], pj[order]
         hits = np.bincount(ci, minlength=len(ctr))
         rank = np.arange(len(ci)) - np.repeat(np.cumsum(hits) - hits, hits)
@@ -105,8 +115,8 @@ def ball_query_np(xyz: np.ndarray, centers: np.ndarray, r2: np.float32, radius: 
         block = np.zeros((len(ctr), k), np.int64)
         block[ci[keep], rank[keep]] = pj[keep]
         cnt = np.minimum(hits, k)
-        idx[s0:s0 + step] = np.where(np.arange(k) < cnt[:, None], block, block[:, :1])
-        count[s0:s0 + step] = cnt
+        idx[s0:s1] = np.where(np.arange(k) < cnt[:, None], block, block[:, :1])
+        count[s0:s1] = cnt
     return idx, count
 
 

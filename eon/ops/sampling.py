@@ -6,7 +6,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ._checks import check_cloud, sq_dist, use_fast_path
+from ._checks import check_cloud, use_fast_path
 
 
 def farthest_point_sample(xyz: Tensor, n: int, backend: str = "auto") -> Tensor:
@@ -33,12 +33,13 @@ def farthest_point_sample(xyz: Tensor, n: int, backend: str = "auto") -> Tensor:
 
 def _fps_torch(xyz: Tensor, n: int) -> Tensor:
     batch, num, _ = xyz.shape
-    rows = torch.arange(batch, device=xyz.device)
+    x, y, z = (xyz[..., i].contiguous() for i in range(3))  # [B,P] planes: faster than strided
     out = torch.zeros(batch, n, dtype=torch.long, device=xyz.device)
     min_d2 = torch.full((batch, num), float("inf"), dtype=xyz.dtype, device=xyz.device)
-    last = out[:, 0]
+    last = out[:, :1]
     for i in range(1, n):
-        min_d2 = torch.minimum(min_d2, sq_dist(xyz, xyz[rows, last].unsqueeze(1)))
-        last = min_d2.argmax(dim=1)  # first maximum: ties to the lowest index
-        out[:, i] = last
+        dx, dy, dz = x - x.gather(1, last), y - y.gather(1, last), z - z.gather(1, last)
+        min_d2 = torch.minimum(min_d2, dx * dx + dy * dy + dz * dz)  # the sq_dist formula
+        last = min_d2.argmax(dim=1, keepdim=True)  # first maximum: ties to the lowest index
+        out[:, i] = last[:, 0]
     return out

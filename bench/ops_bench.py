@@ -1,0 +1,121 @@
+"""Benchmark eon.ops: torch path vs fast CPU path, side by side.
+
+    .venv/bin/python bench/ops_bench.py [--sizes 20000 40000 80000] [--runs 3] [--threads 1]
+
+For each cloud size: FPS (P -> 2048), ball query (2048 FPS centres, r=0.2, k=64) and 3-NN
+interpolation (1024 known points -> all P points, 64 channels), on a room-like cloud (floor,
+walls and box surfaces in an 8 x 8 x 3 m room). Time = median wall time over --runs calls (the
+torch path, much slower, gets one call). Memory = peak resident-set growth during the first call
+(Linux: the peak is reset through /proc/self/clear_refs and read as VmHWM), so torch and numpy
+allocations count the same way; glibc's mmap threshold is pinned at 128 KiB so that freed
+buffers leave the RSS instead of piling up in the heap. Torch runs single-threaded by default:
+on a busy 2-core machine OpenMP spin-waiting made 2 threads over 10x slower than 1.
+Also checks that both paths return identical results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import gc
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from eon.ops import ball_query, farthest_point_sample, three_interpolate
+
+
+def room_cloud(num: int, seed: int = 0) -> torch.Tensor:
+    rng = np.random.default_rng(seed)
+    k = num // 5
+    floor = np.c_[rng.random(k) * 8, rng.random(k) * 8, np.zeros(k)]
+    walls = [np.c_[rng.random(k) * 8, np.full(k, y), rng.random(k) * 3] for y in (0.0, 8.0)]
+    side = np.c_[np.zeros(k), rng.random(k) * 8, rng.random(k) * 3]
+    box = rng.random((num - 4 * k, 3))
+    box[np.arange(len(box)), rng.integers(0, 3, len(box))] = rng.integers(0, 2, len(box))
+    box = box * [0.8, 0.6, 0.9] + np.c_[rng.random((len(box), 2)).round(1) * 6 + 1, np.zeros(len(box))]
+    pts = np.concatenate([floor, *walls, side, box]) + rng.normal(0, 0.005, (num, 3))
+    return torch.from_numpy(pts[rng.permutation(num)].astype(np.float32)).unsqueeze(0)
+
+
+def _status_kib(field: str) -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith(field + ":"):
+                return int(line.split()[1])
+    raise KeyError(field)
+
+
+def peak_memory_mib(fn) -> tuple[object, float | None]:
+    """Run fn once; return its result and the peak RSS growth in MiB (None if not measurable)."""
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")  # reset VmHWM to the current RSS
+        base = _status_kib("VmRSS")
+    except (OSError, KeyError):
+        return fn(), None
+    result = fn()
+    return result, (_status_kib("VmHWM") - base) / 1024.0
+
+
+def measure(fn, runs: int) -> tuple[object, float, float | None]:
+    """(result, median ms over ``runs`` calls, peak MiB of the first call)."""
+    t0 = time.perf_counter()
+    result, mem = peak_memory_mib(fn)
+    times = [time.perf_counter() - t0]
+    for _ in range(runs - 1):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return result, statistics.median(times) * 1e3, mem
+
+
+def pin_mmap_threshold(nbytes: int = 128 * 1024) -> None:
+    try:
+        ctypes.CDLL("libc.so.6").mallopt(-3, nbytes)  # M_MMAP_THRESHOLD
+    except OSError:
+        pass
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[20000, 40000, 80000])
+    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    pin_mmap_threshold()
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); fast: median of {args.runs} calls, "
+          "torch: 1 call; MiB = peak RSS growth (VmHWM) during the first call")
+    print(f"{'op':<28}{'P':>7} | {'torch ms':>9} {'MiB':>7} | {'fast ms':>8} {'MiB':>7} | identical")
+    for num in args.sizes:
+        xyz = room_cloud(num)
+        centers_idx = farthest_point_sample(xyz, 2048)
+        centers = xyz[0, centers_idx[0]].unsqueeze(0)
+        known = xyz[:, :1024]
+        feats = torch.randn(1, 1024, 64)
+        ops = {
+            "fps -> 2048": lambda b: farthest_point_sample(xyz, 2048, backend=b),
+            "ball query 2048 r0.2 k64": lambda b: ball_query(xyz, centers, 0.2, 64, backend=b),
+            "3-NN interp 1024->P C64": lambda b: three_interpolate(xyz, known, feats, backend=b),
+        }
+        for name, op in ops.items():
+            res_t, ms_t, mem_t = measure(lambda: op("torch"), 1)
+            res_f, ms_f, mem_f = measure(lambda: op("fast"), args.runs)
+            if isinstance(res_t, tuple):
+                same = all(torch.equal(a, b) for a, b in zip(res_t, res_f))
+            elif res_t.dtype == torch.long:
+                same = torch.equal(res_t, res_f)
+            else:
+                same = torch.allclose(res_t, res_f, rtol=0, atol=0)
+            fmt = lambda m: "n/a" if m is None else f"{m:.1f}"  # noqa: E731
+            print(f"{name:<28}{num:>7} | {ms_t:>9.1f} {fmt(mem_t):>7} | {ms_f:>8.1f} {fmt(mem_f):>7} | "
+                  f"{'yes' if same else 'NO'}")
+
+
+if __name__ == "__main__":
+    main()
