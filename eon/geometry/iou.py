@@ -75,7 +75,8 @@ def _pairwise(a: Tensor, b: Tensor, pair_fn, use_height: bool) -> Tensor:
 
 
 def _may_intersect(a: Tensor, b: Tensor, use_height: bool) -> Tensor:
-    """Broadcast a [...,7] against b [...,7] -> bool [...]: the bird's-eye bounding circles (and the height intervals) of a and b overlap."""
+    """Broadcast a [...,7] against b [...,7] -> bool [...], True where the bird's-eye bounding
+    circles (and, with ``use_height``, the height intervals) of a and b overlap."""
     radius = 0.5 * (a[..., 3:5].norm(dim=-1) + b[..., 3:5].norm(dim=-1))
     close = (a[..., :2] - b[..., :2]).square().sum(dim=-1) <= (radius * (1 + 1e-3)).square()
     if not use_height:
