@@ -237,13 +237,10 @@ def mean_sizes(data: DataConfig) -> torch.Tensor:
 
         return PROCEDURAL_MEAN_SIZES.clone()
     if data.dataset == "scannet_scan2cad":
-        import numpy as np
-
         from eon.data.prepare import default_splits_dir
+        from eon.data.scan2cad import scan2cad_mean_sizes
 
-        # mean_size.npy rows: the 9 classes, bag, printer, lamp, others (splits README)
-        table = np.load(default_splits_dir() / "scan2cad" / "mean_size.npy")
-        return torch.as_tensor(table[[0, 1, 2, 3, 4, 5, 6, 7, 8, 12]], dtype=torch.float32)
+        return torch.as_tensor(scan2cad_mean_sizes(default_splits_dir() / "scan2cad" / "mean_size.npy"), dtype=torch.float32)
     return estimate_mean_sizes(build_dataset(data, "train", train=False), len(class_names(data)))
 
 

@@ -63,7 +63,9 @@ def suspend(features_eqv: Tensor, weights: Tensor, foreground_prob: Tensor) -> T
     object_frame = (features_eqv * weights.unsqueeze(-2)).sum(dim=-1)
     pooled = features_eqv.amax(dim=-1)
     p = foreground_prob.unsqueeze(-1).to(features_eqv.dtype)
-    return p * object_frame + (1.0 - p) * pooled
+    # == p * object_frame + (1 - p) * pooled, written so that a single branch (N = 1, where both
+    # terms are the same feature) returns that feature bitwise
+    return pooled + p * (object_frame - pooled)
 
 
 class Suspension(TensorDictModuleBase):

@@ -20,5 +20,8 @@ def gather(x: Tensor, idx: Tensor) -> Tensor:
     if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= x.shape[1]):
         raise ValueError(f"gather: indices must lie in [0, {x.shape[1]}), got range "
                          f"[{int(idx.min())}, {int(idx.max())}]")
-    rows = torch.arange(x.shape[0], device=x.device).view(-1, *([1] * (idx.dim() - 1)))
-    return x[rows, idx]
+    batch, num = x.shape[:2]
+    # one index_select on the flattened batch: much faster on CPU than advanced indexing
+    offset = (torch.arange(batch, device=x.device) * num).view(-1, *([1] * (idx.dim() - 1)))
+    flat = x.reshape(batch * num, *x.shape[2:]).index_select(0, (idx + offset).reshape(-1))
+    return flat.view(*idx.shape, *x.shape[2:])

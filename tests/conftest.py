@@ -1,0 +1,20 @@
+"""Shared test set-up: one torch thread (the suite runs on 2 cores; more threads only contend)."""
+
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+torch.set_num_threads(1)
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def real_data_dir() -> Path:
+    """The real sample data (../shared/data/real or $EON_REAL_DATA); skips when absent."""
+    path = Path(os.environ.get("EON_REAL_DATA", REPO.parent / "shared" / "data" / "real"))
+    if not path.is_dir():
+        pytest.skip(f"real sample data not found at {path} (set EON_REAL_DATA)")
+    return path
