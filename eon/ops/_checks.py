@@ -37,7 +37,8 @@ def use_fast_path(backend: str, xyz: Tensor) -> bool:
     cpu_f32 = xyz.device.type == "cpu" and xyz.dtype == torch.float32
     if backend == "fast" and not cpu_f32:
         raise ValueError(f"backend='fast' needs float32 CPU tensors, got {xyz.dtype} on {xyz.device}")
-    return backend == "fast" or (backend == "auto" and cpu_f32)
+    # an empty batch has nothing to hand to numpy; the torch path returns the empty result
+    return (backend == "fast" or (backend == "auto" and cpu_f32)) and xyz.shape[0] > 0
 
 
 def sq_dist(a: Tensor, b: Tensor) -> Tensor:

@@ -97,6 +97,8 @@ def test_ball_query_empty_centres_and_errors():
     xyz = random_cloud()
     idx, count = ball_query(xyz, xyz[:, :0], 0.3, 8)
     assert idx.shape == (2, 0, 8) and count.shape == (2, 0)
+    idx, count = ball_query(xyz[:0], xyz[:0, :5], 0.3, 8)
+    assert idx.shape == (0, 5, 8) and count.shape == (0, 5)
     with pytest.raises(ValueError, match="radius"):
         ball_query(xyz, xyz[:, :4], 0.0, 8)
     with pytest.raises(ValueError, match="radius"):

@@ -87,6 +87,10 @@ def test_bad_input_raises(xyz, n, message):
         farthest_point_sample(xyz, n)
 
 
+def test_empty_batch():
+    assert farthest_point_sample(torch.zeros(0, 10, 3), 4).shape == (0, 4)
+
+
 def test_unknown_backend():
     with pytest.raises(ValueError, match="unknown backend"):
         farthest_point_sample(random_cloud(), 4, backend="cuda")
