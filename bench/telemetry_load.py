@@ -66,7 +66,7 @@ def main(argv=None) -> int:
     p.add_argument("--metrics", type=int, default=4, help="scalars per metrics message")
     p.add_argument("--points", type=int, default=20000, help="points per probe scene")
     p.add_argument("--probe-every", type=int, default=500, help="metrics messages per probe")
-    p.add_argument("--queue-size", type=int, default=10000, help="monitor queue size")
+    p.add_argument("--queue-size", type=int, default=1000, help="monitor ring size per kind")
     args = p.parse_args(argv)  # fmt: skip
 
     with socket.socket() as s:

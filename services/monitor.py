@@ -76,7 +76,8 @@ class Monitor:
         run: follow only this run (None: every run).
         save_path: write the recording to this ``.rrd`` file.
         viewer: None / "none", "spawn" (a local viewer on 127.0.0.1), or a viewer gRPC URL.
-        queue_size: messages buffered between zenoh and the rerun writer.
+        queue_size: messages of each kind buffered between zenoh and the rerun writer (a
+            buffered sample can pin a zenoh receive batch, so keep this modest).
         query_timeout: seconds to wait for a rank's status/config replies.
     """
 
@@ -87,7 +88,7 @@ class Monitor:
         run: str | None = None,
         save_path: str | os.PathLike | None = None,
         viewer: str | None = None,
-        queue_size: int = 10000,
+        queue_size: int = 1000,
         query_timeout: float = 2.0,
     ):
         self.listen = check_endpoints(list(listen), "listen")
@@ -324,7 +325,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help="zenoh endpoint to connect to (repeatable)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    p.add_argument("--queue-size", type=int, default=10000, help="message buffer (count)")
+    p.add_argument("--queue-size", type=int, default=1000, help="messages buffered per kind")
     return p  # fmt: skip
 
 

@@ -241,3 +241,19 @@ def test_monitor_stop_from_another_thread(tmp_path):
     monitor.stop()
     thread.join(10)
     assert not thread.is_alive()
+
+
+def test_rank_reconnects_to_a_restarted_monitor(tmp_path):
+    ep = free_endpoint()
+    tel = Telemetry(TelemetryConfig(run="again", connect=[ep]))
+    try:
+        for i in range(2):
+            monitor = Monitor(listen=[ep], save_path=tmp_path / f"m{i}.rrd")
+            monitor.start()
+            pump(monitor, lambda: monitor.streams.get(("again", 0), {}).get("alive"))
+            tel.publish_metrics(i, 0, {"loss": float(i)})
+            pump(monitor, lambda: "loss" in monitor.metric_names)
+            monitor.close()
+    finally:
+        tel.close()
+    assert tel.dropped == 0

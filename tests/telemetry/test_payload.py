@@ -197,3 +197,14 @@ def test_config_validation():
     cfg = TelemetryConfig(probe_every=10)
     assert cfg.should_probe(20) and not cfg.should_probe(21)
     assert not TelemetryConfig(enabled=False).should_probe(0)
+
+
+@pytest.mark.parametrize("pad", range(8))
+def test_decoded_arrays_are_aligned_and_writable(pad):
+    # The header length varies with the meta; rerun/arrow reject misaligned buffers (a panic),
+    # so decoded arrays must not be raw views into the message at an odd offset.
+    data = payload.encode_arrays({"pad": "x" * pad}, {"a": np.arange(6.0), "b": np.arange(3)})
+    _, arrays = payload.decode_arrays(data)
+    for arr in arrays.values():
+        assert arr.flags.aligned and arr.flags.writeable
+        assert arr.ctypes.data % arr.dtype.itemsize == 0
