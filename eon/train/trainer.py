@@ -423,6 +423,7 @@ class Trainer:
             "train_config": self.config.to_dict(),
             "world_size": self.dist.world_size,
             "seed": self.config.seed,
+            "config": self.resolved_config,  # the experiment, so a checkpoint is self-describing
         }
 
     def load(self, path: str | os.PathLike) -> None:
