@@ -64,7 +64,26 @@ def spawn_viewer(memory_limit: str = "2GB") -> tuple[subprocess.Popen, str]:
     port = _free_port()
     cmd = [exe, "--bind", "127.0.0.1", "--port", str(port), "--memory-limit", memory_limit]
     proc = subprocess.Popen(cmd, start_new_session=True)
-    return proc, f"rerun+http://127.0.0.1:{port}/proxy"
+    # Wait for its server to come up, then a moment more: a viewer without a display opens the
+    # port and then exits, and a recording stream would wait on it for seconds.
+    deadline, up_since = time.monotonic() + 15.0, None
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(
+                f"the rerun viewer exited (code {proc.returncode}; no display?): "
+                "use --save FILE.rrd or --viewer URL instead"
+            )
+        if up_since is None:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                up_since = time.monotonic()
+            except OSError:
+                pass
+        elif time.monotonic() - up_since > 1.0:
+            return proc, f"rerun+http://127.0.0.1:{port}/proxy"
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGKILL)
+    raise RuntimeError("the rerun viewer did not start within 15 s")
 
 
 class Monitor:
@@ -152,7 +171,6 @@ class Monitor:
 
         from dashboards.blueprints import monitor_blueprint
 
-        self._rec = rr.RecordingStream("eon-monitor")
         sinks = []
         if self.viewer == "spawn":
             self._viewer_proc, url = spawn_viewer()
@@ -161,6 +179,7 @@ class Monitor:
             sinks.append(rr.GrpcSink(self.viewer))
         if self.save_path is not None:
             sinks.append(rr.FileSink(os.fspath(self.save_path)))
+        self._rec = rr.RecordingStream("eon-monitor")
         self._rec.set_sinks(*sinks, default_blueprint=monitor_blueprint())
 
         prefix = f"eon/{self.run_filter or '*'}/*"
