@@ -17,13 +17,6 @@ import numpy as np
 _SLACK = 1e-5
 
 
-def _sq_dist_np(points: np.ndarray, center: np.ndarray) -> np.ndarray:
-    """[M] float32 squared distances of points [M,3] to center [3] (same rounding as torch)."""
-    d = points - center
-    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
-    return dx * dx + dy * dy + dz * dz
-
-
 def farthest_point_sample_np(xyz: np.ndarray, n: int, block: int = 512) -> np.ndarray:
     """FPS of one float32 cloud [P,3] -> int64 [n], starting at 0, ties to the lowest index.
 
@@ -120,7 +113,7 @@ def ball_query_np(xyz: np.ndarray, centers: np.ndarray, r2: np.float32, radius: 
     return idx, count
 
 
-def knn_np(xyz: np.ndarray, query: np.ndarray, k: int, extra: int = 4) -> tuple[np.ndarray, np.ndarray]:
+def knn_np(xyz: np.ndarray, query: np.ndarray, k: int, extra: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """k nearest of one cloud: xyz [P,3], query [Q,3] -> (idx int64 [Q,k], exact bool [Q]).
 
     Takes ``k + extra`` k-d tree candidates and orders them by (float32 d2, index). A row is

@@ -28,7 +28,7 @@ def three_interpolate(query: Tensor, known: Tensor, known_features: Tensor, back
         weight = 1.0 / (dist2.sqrt() + 1e-8)
         weight = weight / weight.sum(-1, keepdim=True)
     weight = weight.to(known_features.dtype).view(*weight.shape, *([1] * (known_features.dim() - 2)))
-    out = 0
-    for j in range(idx.shape[-1]):  # one neighbour at a time: no [B,Q,3,*F] intermediate
-        out = out + gather(known_features, idx[..., j]) * weight[:, :, j]
+    out = gather(known_features, idx[..., 0]) * weight[:, :, 0]
+    for j in range(1, idx.shape[-1]):  # one neighbour at a time: no [B,Q,3,*F] intermediate
+        out = torch.addcmul(out, gather(known_features, idx[..., j]), weight[:, :, j])
     return out
