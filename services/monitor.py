@@ -9,8 +9,8 @@ blueprints of ``dashboards.blueprints``. A malformed message is logged and skipp
 Memory stays bounded: messages wait in zenoh's native ring buffers (``queue_size`` per kind,
 8 for probe scenes, which are large), which drop the oldest when the monitor falls behind (a
 live view wants the latest); joins, leaves and query replies go through one bounded queue
-(overflow counted in ``dropped``). Per-stream state is one status dict; the set of metric
-names in the blueprint is capped.
+(overflow counted in ``dropped``). Per-stream state is one status dict; the numbers of
+streams and of metric names in the blueprint are capped.
 
 Run it with ``eon monitor`` or ``python -m services.monitor``.
 """
@@ -36,6 +36,7 @@ from eon.telemetry.config import DEFAULT_ENDPOINT, check_endpoints, check_run_na
 log = logging.getLogger(__name__)
 
 MAX_METRIC_NAMES = 256  # beyond this, new names are still logged but get no plot of their own
+MAX_STREAMS = 1024  # (run, rank) pairs followed at once; more are refused (memory bound)
 BLUEPRINT_EVERY_S = 1.0  # re-send the blueprint at most this often
 KINDS = ("config", "metrics", "eval", "boxes", "status")
 
@@ -212,6 +213,8 @@ class Monitor:
         rec.set_time("wall_time", timestamp=time.time())
         stream = self.streams.get((run, rank))
         if stream is None:
+            if len(self.streams) >= MAX_STREAMS:
+                raise ValueError(f"{key}: already following {MAX_STREAMS} (run, rank) streams")
             stream = self.streams[(run, rank)] = {"alive": False, "status": {}}
             self._blueprint_dirty = True
         if kind == "join":
