@@ -1,0 +1,168 @@
+"""Point-cloud files in, box wireframes out.
+
+`read_point_cloud` reads the formats a user is likely to hold a single scan in:
+
+| extension | layout | features |
+|---|---|---|
+| ``.ply``, ``.pcd`` | read with open3d | RGB in [0,1] when the file has colours |
+| ``.bin`` | raw little-endian float32, N x (3 + F), no header (KITTI velodyne style) | the F columns |
+| ``.npy`` | a numpy array [N, >=3] | the columns after x, y, z |
+
+Points are in whatever frame the file uses; the detector expects the scene frame (z up, metres).
+`write_box_wireframes_ply` writes boxes as a PLY line set (8 corners, 12 edges per box) that
+MeshLab, CloudCompare or open3d open next to the cloud.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from eon.geometry.boxes import box_corners, validate_boxes
+
+EXTENSIONS = (".ply", ".pcd", ".bin", ".npy")
+
+# The 12 edges of a box as pairs of corner indices (corner order of eon.geometry.boxes:
+# 0-3 bottom face counter-clockwise, 4-7 the top face above them).
+BOX_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
+
+
+def read_point_cloud(path, num_features: int = 0) -> tuple[np.ndarray, np.ndarray | None]:
+    """Read a point cloud file: (points float32 [N,3], features float32 [N,F] or None).
+
+    ``num_features`` is the F of a ``.bin`` file (its rows are 3 + F float32 values); the other
+    formats say their own width. Raises ValueError naming the file when it is missing, has an
+    unknown extension, a bad size or shape, no points, or NaN/inf coordinates.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in EXTENSIONS:
+        raise ValueError(f"{path}: unknown point cloud extension {path.suffix!r} (expected one of {', '.join(EXTENSIONS)})")
+    if not path.is_file():
+        raise ValueError(f"{path}: no such file")
+    if suffix in (".ply", ".pcd"):
+        points, features = _read_open3d(path)
+    elif suffix == ".bin":
+        points, features = _read_bin(path, num_features)
+    else:
+        points, features = _read_npy(path)
+    if points.shape[0] == 0:
+        raise ValueError(f"{path}: empty point cloud (0 points)")
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():
+        raise ValueError(f"{path}: {int((~finite).sum())} of {len(points)} points have NaN/inf coordinates")
+    if features is not None and not np.isfinite(features).all():
+        raise ValueError(f"{path}: point features contain NaN/inf")
+    return points, features
+
+
+def _read_bin(path: Path, num_features: int) -> tuple[np.ndarray, np.ndarray | None]:
+    if num_features < 0:
+        raise ValueError(f"{path}: the number of features per point must be >= 0, got {num_features}")
+    width = 3 + num_features
+    size = path.stat().st_size
+    if size % (4 * width):
+        raise ValueError(
+            f"{path}: {size} bytes is not a whole number of points of {width} float32 values "
+            f"(3 coordinates + {num_features} features = {4 * width} bytes each)"
+        )
+    data = np.fromfile(path, dtype="<f4").reshape(-1, width)
+    return np.ascontiguousarray(data[:, :3]), (np.ascontiguousarray(data[:, 3:]) if num_features else None)
+
+
+def _read_npy(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    try:
+        data = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as err:
+        raise ValueError(f"{path}: not a readable .npy array ({err})") from None
+    if data.ndim != 2 or data.shape[1] < 3 or not np.issubdtype(data.dtype, np.number):
+        raise ValueError(f"{path}: expected a numeric array of shape [N, >=3], got {data.dtype} {list(data.shape)}")
+    data = data.astype(np.float32)
+    features = np.ascontiguousarray(data[:, 3:]) if data.shape[1] > 3 else None
+    return np.ascontiguousarray(data[:, :3]), features
+
+
+def _read_open3d(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    o3d = _import_open3d()
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        cloud = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
+    points = np.asarray(cloud.points, dtype=np.float32)
+    if points.shape[0] == 0:
+        raise ValueError(f"{path}: no points could be read (empty or not a valid {path.suffix} file)")
+    features = None
+    if cloud.has_colors():
+        # open3d gives colours as floats, scaling 8/16-bit integer colours to [0,1]
+        features = np.clip(np.asarray(cloud.colors, dtype=np.float32), 0.0, 1.0)
+    return points, features
+
+
+def _import_open3d():
+    """open3d, imported on first use (its wheel links libusb, which must be loaded first)."""
+    import ctypes
+
+    try:
+        import libusb_package
+
+        library = libusb_package.get_library_path()
+        if library is not None:
+            ctypes.CDLL(str(library), mode=ctypes.RTLD_GLOBAL)
+    except ImportError:
+        pass  # a system libusb may do
+    import open3d
+
+    return open3d
+
+
+def write_box_wireframes_ply(path, boxes, labels, class_names: Sequence[str]) -> Path:
+    """Write boxes [K,7] (scene frame) as an ASCII PLY line set; returns the path.
+
+    Vertices are the 8 corners of each box (box k owns vertices 8k..8k+7), coloured by the class
+    ``labels[k]`` (colours of `dashboards.scene.class_colors`, so they match the rerun view);
+    ``element edge`` holds the 12 edges of each box as (vertex1, vertex2), coloured the same (the
+    colours open3d's ``read_line_set`` shows).
+    """
+    path = Path(path)
+    boxes = torch.as_tensor(boxes, dtype=torch.float32).reshape(-1, 7)
+    validate_boxes(boxes, str(path))
+    labels = np.asarray(labels, dtype=np.int64).reshape(-1)
+    if len(labels) != len(boxes):
+        raise ValueError(f"{path}: {len(boxes)} boxes but {len(labels)} labels")
+    if len(labels) and (labels.min() < 0 or labels.max() >= len(class_names)):
+        raise ValueError(f"{path}: labels must be in [0, {len(class_names) - 1}], got {sorted(set(labels.tolist()))}")
+    corners = box_corners(boxes).reshape(-1, 3).numpy()
+    colors = np.repeat(_class_colors(len(class_names))[labels], 8, axis=0)
+    edges = (np.arange(len(boxes))[:, None, None] * 8 + np.array(BOX_EDGES)[None]).reshape(-1, 2)
+    header = [
+        "ply",
+        "format ascii 1.0",
+        "comment EON box wireframes, scene frame (z up); classes: " + " ".join(class_names),
+        f"element vertex {len(corners)}",
+        "property float x",
+        "property float y",
+        "property float z",
+        "property uchar red",
+        "property uchar green",
+        "property uchar blue",
+        f"element edge {len(edges)}",
+        "property int vertex1",
+        "property int vertex2",
+        "property uchar red",
+        "property uchar green",
+        "property uchar blue",
+        "end_header",
+    ]
+    lines = header + [f"{x:.6f} {y:.6f} {z:.6f} {r} {g} {b}" for (x, y, z), (r, g, b) in zip(corners, colors.tolist())]
+    edge_colors = np.repeat(colors[::8], len(BOX_EDGES), axis=0)
+    lines += [" ".join(map(str, (*edge, *color))) for edge, color in zip(edges.tolist(), edge_colors.tolist())]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _class_colors(num_classes: int) -> np.ndarray:
+    from dashboards.scene import class_colors  # imports rerun, so not at module level
+
+    return class_colors(num_classes)
