@@ -33,10 +33,11 @@ ALLOWED_DTYPES = ("<f4", "<f8", "<i4", "<i8", "|u1", "|b1")
 # --------------------------------------------------------------------------- JSON
 
 
-def encode_json(obj: Any) -> bytes:
-    """JSON-encode ``obj`` (NaN/inf allowed: a diverged loss is worth reporting)."""
+def encode_json(obj: Any, default=None) -> bytes:
+    """JSON-encode ``obj`` (NaN/inf allowed: a diverged loss is worth reporting); ``default``
+    as in ``json.dumps`` (``str`` shows paths and other objects in a config as text)."""
     try:
-        return json.dumps(obj, separators=(",", ":")).encode("utf-8")
+        return json.dumps(obj, separators=(",", ":"), default=default).encode("utf-8")
     except (TypeError, ValueError) as err:
         raise ValueError(f"telemetry payload is not JSON-serialisable: {err}") from err
 

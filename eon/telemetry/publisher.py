@@ -167,7 +167,7 @@ class Telemetry:
         """Publish the run's config (a JSON-able dict); late monitors get it by query."""
 
         def fn():
-            data = payload.encode_json(dict(config))
+            data = payload.encode_json(dict(config), default=str)  # Paths etc. as text
             with self._lock:
                 self._config_bytes = data
             self._submit("config", lambda: data)

@@ -117,7 +117,7 @@ def test_late_monitor_finds_a_running_rank_via_main(tmp_path):
     tel = Telemetry(TelemetryConfig(run="early", connect=[ep]), rank=3, world_size=4)
     try:
         assert tel.enabled
-        tel.publish_config({"lr": 0.001, "epochs": 2})
+        tel.publish_config({"lr": 0.001, "epochs": 2, "out": tmp_path})  # a Path: as text
         tel.update_status(step=7, epoch=1, checkpoint="ck7.pt", metrics={"loss": 0.5})
         tel.publish_metrics(7, 1, {"loss": 0.5})  # sent with nobody listening: lost
         argv = ["--listen", ep, "--save", str(rrd), "--run", "early", "--duration", "2.5"]
@@ -128,7 +128,7 @@ def test_late_monitor_finds_a_running_rank_via_main(tmp_path):
     assert "early rank 3 joined" in texts(rows, "/workers")
     assert any("ck7.pt (step 7)" in t for t in texts(rows, "/workers"))
     config = rows["/config/early/3"][0]["TextDocument:text"][0]
-    assert '"lr": 0.001' in config
+    assert '"lr": 0.001' in config and f'"out": "{tmp_path}"' in config
 
 
 def test_run_filter_ignores_other_runs(tmp_path):
