@@ -1,0 +1,156 @@
+"""PointRCNN's losses (Shi et al. 2019; OpenPCDet v0.3), with EON's orientation term.
+
+Stage one, on the seeds: sigmoid focal loss for foreground segmentation (alpha 0.25, gamma 2,
+normalised by the number of foreground seeds; foreground = inside a gt box); on foreground seeds,
+in the seed's frame g~ (the frame the head predicts in): x / y bin cross-entropy + residual
+smooth-L1, z offset, heading bin CE + residual, size residual (class mean anchored) and class
+CE. EON adds the symmetry-aware orientation cross-entropy of `eon.losses.SeedLoss`.
+Stage two, on the RoIs: IoU-guided confidence (BCE against clamp((IoU - 0.45) / (0.6 - 0.45),
+0, 1), 3D IoU with the best gt) on every non-padded RoI, and smooth-L1 box residuals
+(`eon.modules.pointrcnn_refine.encode_residuals`) on RoIs with IoU > 0.55. The yaw target is
+taken modulo pi (a box turned by pi is the same box), as OpenPCDet does.
+
+Returns a new TensorDict (batch size []) with ("loss", name) scalars and ("loss", "total").
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import Tensor
+
+from eon.data.labels import gather_per_point
+from eon.geometry.box_coder import BoxCoder
+from eon.geometry.group import TWO_PI, group_matrices, wrap_angle
+from eon.geometry.iou import box_iou_3d
+from eon.losses.detection import SeedLoss, _masked_mean
+from eon.modules.pointrcnn_points import BinCoder, _pick
+from eon.modules.pointrcnn_refine import encode_residuals
+from eon.modules.suspension import seed_labels
+from eon.modules.voting import rotate_by_matrices
+
+WEIGHT_NAMES = ("segmentation", "orientation", "point_class", "point_box", "rcnn_confidence", "rcnn_box")
+
+
+def sigmoid_focal_loss(logits: Tensor, target: Tensor, alpha: float = 0.25, gamma: float = 2.0) -> Tensor:
+    """Elementwise focal loss (Lin et al. 2017) of logits against a {0,1} target, same shape."""
+    prob = torch.sigmoid(logits)
+    ce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    p_t = prob * target + (1 - prob) * (1 - target)
+    alpha_t = alpha * target + (1 - alpha) * (1 - target)
+    return alpha_t * (1 - p_t).pow(gamma) * ce
+
+
+def _smooth_l1(x: Tensor) -> Tensor:
+    return F.smooth_l1_loss(x, torch.zeros_like(x), reduction="none")
+
+
+class PointRCNNLoss(TensorDictModuleBase):
+    """Both stages' losses; see the module doc. ``weights`` maps `WEIGHT_NAMES` to factors."""
+
+    def __init__(
+        self,
+        loc_coder: BinCoder,
+        box_coder: BoxCoder,
+        num_rotations: int,
+        focal_alpha: float = 0.25,
+        focal_gamma: float = 2.0,
+        reg_iou: float = 0.55,
+        confidence_iou: tuple[float, float] = (0.45, 0.6),
+        weights: dict[str, float] | None = None,
+    ):
+        super().__init__()
+        self.loc_coder, self.box_coder, self.num_rotations = loc_coder, box_coder, num_rotations
+        self.focal_alpha, self.focal_gamma = focal_alpha, focal_gamma
+        self.reg_iou, self.confidence_iou = reg_iou, tuple(confidence_iou)
+        self.weights = {name: 1.0 for name in WEIGHT_NAMES}
+        unknown = set(weights or {}) - set(WEIGHT_NAMES)
+        if unknown:
+            raise ValueError(f"unknown PointRCNN loss weight(s) {sorted(unknown)}; allowed: {', '.join(WEIGHT_NAMES)}")
+        self.weights.update(weights or {})
+        self.seed_loss = SeedLoss(num_rotations)
+        self.register_buffer("rotations", group_matrices(num_rotations), persistent=False)
+        self.in_keys = list(dict.fromkeys(self.seed_loss.in_keys + [
+            ("seed", "orientation"), ("gt", "mask"), ("roi", "boxes"), ("roi", "mask"),
+            ("proposal", "confidence_logits"), ("proposal", "box_residuals"),
+        ] + [("point", k) for k in ("x_bin_logits", "x_residuals", "y_bin_logits", "y_residuals", "z_offset",
+                                    "heading_logits", "heading_residuals", "size_residuals", "class_logits")]))
+        self.names = ["segmentation", "orientation", "point_class", "point_location", "point_heading", "point_size",
+                      "rcnn_confidence", "rcnn_box"]
+        self.out_keys = [("loss", n) for n in self.names] + [("loss", "total")]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        losses = {}
+        labels = seed_labels(td, self.num_rotations)
+        foreground = labels["foreground"]
+        fg = foreground.float()
+        focal = sigmoid_focal_loss(td["seed", "foreground_logits"], fg, self.focal_alpha, self.focal_gamma)
+        losses["segmentation"] = focal.sum() / fg.sum().clamp_min(1.0)
+        losses["orientation"] = self.seed_loss(td)["loss", "orientation"]
+        losses.update(self._point_box_losses(td, labels))
+        losses.update(self._rcnn_losses(td))
+
+        w = self.weights
+        total = (w["segmentation"] * losses["segmentation"] + w["orientation"] * losses["orientation"]
+                 + w["point_class"] * losses["point_class"]
+                 + w["point_box"] * (losses["point_location"] + losses["point_heading"] + losses["point_size"])
+                 + w["rcnn_confidence"] * losses["rcnn_confidence"] + w["rcnn_box"] * losses["rcnn_box"])
+        losses["total"] = total
+        return TensorDict({"loss": losses}, batch_size=[])
+
+    def _point_box_losses(self, td: TensorDictBase, labels: TensorDict) -> dict[str, Tensor]:
+        """Bin-based box losses of foreground seeds, targets in each seed's frame g~."""
+        p = td["point"]
+        foreground = labels["foreground"]
+        orientation = td["seed", "orientation"]
+        inverse = self.rotations.to(p["z_offset"].dtype)[orientation].transpose(-1, -2)  # R(g~)^-1
+        offset = rotate_by_matrices(inverse, labels["vote_target"])  # centre - seed, seed frame
+        yaw = wrap_angle(labels["yaw"] - orientation.to(offset.dtype) * (TWO_PI / self.num_rotations))
+        instance = torch.gather(td["instance"], 1, td["seed", "index"])
+        size = gather_per_point(td["gt", "boxes"][..., 3:6], instance, 1.0)
+        label = labels["label"].clamp_min(0)
+
+        location = 0.0
+        for axis, name in ((0, "x"), (1, "y")):
+            bins, residual = self.loc_coder.encode(offset[..., axis])
+            logits = p[f"{name}_bin_logits"]
+            location = location + F.cross_entropy(logits.transpose(1, 2), bins, reduction="none")
+            location = location + _smooth_l1(_pick(p[f"{name}_residuals"], bins) - residual)
+        location = location + _smooth_l1(p["z_offset"] - offset[..., 2])
+
+        heading_bin, heading_res = self.box_coder.encode_heading(yaw)
+        heading = F.cross_entropy(p["heading_logits"].transpose(1, 2), heading_bin, reduction="none")
+        heading = heading + _smooth_l1(_pick(p["heading_residuals"], heading_bin) - heading_res)
+
+        size_target = self.box_coder.encode_size(size, label)
+        size_loss = _smooth_l1(_pick(p["size_residuals"], label) - size_target).sum(dim=-1)
+        point_class = F.cross_entropy(p["class_logits"].transpose(1, 2), label, reduction="none")
+        return {
+            "point_class": _masked_mean(point_class, foreground),
+            "point_location": _masked_mean(location, foreground),
+            "point_heading": _masked_mean(heading, foreground),
+            "point_size": _masked_mean(size_loss, foreground),
+        }
+
+    def _rcnn_losses(self, td: TensorDictBase) -> dict[str, Tensor]:
+        """IoU-guided confidence and residual regression of the RoIs."""
+        rois, valid = td["roi", "boxes"].detach(), td["roi", "mask"]
+        gt_boxes, gt_mask = td["gt", "boxes"], td["gt", "mask"]
+        # padded gt rows are zeros (invalid boxes for IoU): put a unit box far away instead
+        far = torch.tensor([1e4, 1e4, 1e4, 1.0, 1.0, 1.0, 0.0], dtype=gt_boxes.dtype, device=gt_boxes.device)
+        gt_safe = torch.where(gt_mask.unsqueeze(-1), gt_boxes, far)
+        iou = box_iou_3d(rois, gt_safe).masked_fill(~gt_mask.unsqueeze(1), 0.0)  # [B,R,K]
+        best_iou, assignment = iou.max(dim=-1)
+        low, high = self.confidence_iou
+        confidence_target = ((best_iou - low) / (high - low)).clamp(0.0, 1.0)
+        confidence = F.binary_cross_entropy_with_logits(
+            td["proposal", "confidence_logits"], confidence_target, reduction="none"
+        )
+        assigned = torch.gather(gt_safe, 1, assignment.unsqueeze(-1).expand(-1, -1, 7))
+        target = encode_residuals(assigned, rois)
+        target = torch.cat([target[..., :6], wrap_angle(2 * target[..., 6:]) / 2], dim=-1)  # yaw modulo pi
+        regression = _smooth_l1(td["proposal", "box_residuals"] - target).sum(dim=-1)
+        positive = valid & (best_iou > self.reg_iou)
+        return {"rcnn_confidence": _masked_mean(confidence, valid), "rcnn_box": _masked_mean(regression, positive)}
