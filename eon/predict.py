@@ -35,12 +35,17 @@ def predict(detector, config: ExperimentConfig, points, features=None, score_thr
             source: str = "<points>", seed: int | None = None) -> dict:
     """Detections in one cloud: {"boxes" [D,7], "scores" [D], "labels" long [D]}, by descending score.
 
-    points [N,3] (scene frame), features [N,F] or None (RGB in [0,1] when ``config.data.use_color``).
-    The resampling draws from a generator seeded by ``seed`` (default ``config.train.seed``), so
-    the same input gives the same detections; torch's global RNG is left untouched.
+    points [N,3] (scene frame), features [N,F] or None; a colour model (``config.data.use_color``)
+    takes the first 3 feature columns as RGB in [0,1], a geometry-only model ignores them.
+    The resampling is seeded by ``seed`` (default ``config.train.seed``), so the same input gives
+    the same detections; it runs under ``torch.random.fork_rng``, leaving the global RNG as it was.
     """
-    if config.data.use_color and (features is None or np.shape(features)[-1] < 3):
-        raise ValueError(f"{source}: the model uses colour (data.use_color) but the cloud has no RGB")
+    if config.data.use_color:
+        if features is None or np.shape(features)[-1] < 3:
+            raise ValueError(f"{source}: the model uses colour (data.use_color) but the cloud has no RGB")
+        features = torch.as_tensor(features, dtype=torch.float32)[:, :3]
+        if features.numel() and (features.min() < 0 or features.max() > 1):
+            raise ValueError(f"{source}: RGB features must be in [0, 1] (first 3 feature columns)")
     scene = make_scene(points, features, source=source)
     transform = scene_transform(config.data, train=False)
     with torch.random.fork_rng(devices=[]):

@@ -40,7 +40,8 @@ def read_point_cloud(path, num_features: int = 0) -> tuple[np.ndarray, np.ndarra
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in EXTENSIONS:
-        raise ValueError(f"{path}: unknown point cloud extension {path.suffix!r} (expected one of {', '.join(EXTENSIONS)})")
+        expected = ", ".join(EXTENSIONS)
+        raise ValueError(f"{path}: unknown point cloud extension {path.suffix!r} (expected one of {expected})")
     if not path.is_file():
         raise ValueError(f"{path}: no such file")
     if suffix in (".ply", ".pcd"):

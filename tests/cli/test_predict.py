@@ -15,8 +15,8 @@ from eon.data.classes import SCAN2CAD_CLASSES
 from eon.data.pointcloud_io import _import_open3d
 from eon.data.procedural import ProceduralIndoor
 from eon.experiment import experiment_from_dict, load_experiment
-from eon.pipeline import train
-from eon.predict import predict_file
+from eon.pipeline import load_detector, train
+from eon.predict import predict, predict_file
 from eon.train.checkpoint import save_checkpoint
 
 CONFIG = "configs/procedural_eon_votenet.yaml"
@@ -147,3 +147,16 @@ def test_checkpoint_config_problems_exit_2(files, tmp_path, capsys):
     doc = predict_file(old, files["npy"], out=tmp_path / "old.json", config=CONFIG, overrides=TINY_OVERRIDES,
                        score_threshold=0.0)
     assert doc["boxes"] == _predict(files, files["npy"])["boxes"]
+
+
+def test_colour_model_needs_rgb_in_unit_range(files):
+    config = load_experiment(CONFIG, [*TINY_OVERRIDES, "data.use_color=true", "model.input_features=4"])
+    detector = load_detector(config, None)
+    points = files["points"][:500]
+    with pytest.raises(ValueError, match="x.ply: the model uses colour .* but the cloud has no RGB"):
+        predict(detector, config, points, None, source="x.ply")
+    with pytest.raises(ValueError, match=r"x.ply: RGB features must be in \[0, 1\]"):
+        predict(detector, config, points, np.full((500, 3), 200.0), source="x.ply")
+    extra = np.concatenate([np.full((500, 3), 0.5), np.full((500, 2), 7.0)], 1)  # RGB + 2 unused columns
+    out = predict(detector, config, points, extra)
+    assert out["boxes"].shape[1:] == (7,) and len(out["scores"]) == len(out["labels"]) == len(out["boxes"])
