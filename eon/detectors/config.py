@@ -115,6 +115,7 @@ class LossConfig:
     near_threshold: float = 0.3
     far_threshold: float = 0.6
     scale: float = 10.0
+    nocs_weight: float = 1.0  # votenet_nocs: weight of the NOCS L1 term (scaled by ``scale`` like the rest)
 
     def __post_init__(self):
         if not 0 < self.near_threshold <= self.far_threshold:

@@ -3,11 +3,14 @@ with different stages plugged in.
 
     seeds -> suspension -> voting -> aggregation -> proposal -> resumption -> postprocess
 
-| detector          | seeds (backbone)         | suspension            | region orientation |
-|-------------------|--------------------------|-----------------------|--------------------|
-| votenet           | plain (G = 1)            | InvariantPooling      | none (scene frame) |
-| eon_votenet       | equivariant over C_N     | Suspension            | mode of seeds' g~  |
-| ion_votenet       | equivariant over C_N     | InvariantPooling      | none               |
+| detector          | seeds (backbone)             | suspension                     | region orientation |
+|-------------------|------------------------------|--------------------------------|--------------------|
+| votenet           | plain (G = 1)                | InvariantPooling               | none (scene frame) |
+| eon_votenet       | equivariant over C_N         | Suspension                     | mode of seeds' g~  |
+| ion_votenet       | equivariant over C_N         | InvariantPooling               | none               |
+| pre_eon_votenet   | equivariant but the last FP  | PreSuspension (one level up)   | mode of seeds' g~  |
+| full_eon_votenet  | equivariant over C_N         | RegionSuspension (after equivariant voting + aggregation) | region head |
+| votenet_nocs      | plain (G = 1)                | InvariantPooling               | none; a "nocs" stage after resumption refines the yaw |
 
 With N = 1 `eon_votenet` computes exactly VoteNet's function (the suspension of a single branch
 is the identity and every rotation is the identity) plus a foreground head.
@@ -15,8 +18,10 @@ is the identity and every rotation is the identity) plus a foreground head.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import torch
-from tensordict.nn import TensorDictSequential
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import Tensor
 
 from eon.detectors.config import DetectorConfig, LossConfig
@@ -33,6 +38,15 @@ from eon.modules import (
     VoteAggregation,
     Voting,
 )
+from eon.modules.full_eon import (
+    AuxiliaryLoss,
+    EquivariantAggregation,
+    EquivariantVoting,
+    RegionOrientationLoss,
+    RegionSuspension,
+)
+from eon.modules.nocs import NocsHead, NocsLoss
+from eon.modules.pre_suspension import PreSeedExtraction, PreSuspension, plain_last_layer
 from eon.nn.backbones import KPConvBackbone, PointNet2Backbone
 
 
@@ -56,35 +70,52 @@ def build_detector(config: DetectorConfig, mean_sizes: Tensor) -> TensorDictSequ
     mean_sizes = torch.as_tensor(mean_sizes, dtype=torch.float32)
     if mean_sizes.shape != (config.num_classes, 3):
         raise ValueError(f"mean_sizes must be [{config.num_classes},3] (one row per class), got {list(mean_sizes.shape)}")
-    if config.detector in ("pre_eon_votenet", "full_eon_votenet", "votenet_nocs"):
-        raise NotImplementedError(f"detector {config.detector!r} is not built yet")
+    if (config.oracle_orientation or config.oracle_segmentation) and config.detector != "eon_votenet":
+        raise ValueError(f"oracles are implemented for eon_votenet only, not {config.detector!r}")
     n = config.num_rotations
     channels = config.seed_channels
     box_coder = BoxCoder(config.num_heading_bins, mean_sizes)
-    uses_suspension = config.detector == "eon_votenet"
+    uses_suspension = config.detector in ("eon_votenet", "pre_eon_votenet")
 
-    stages = {"seeds": SeedExtraction(build_backbone(config))}
-    if uses_suspension:
-        stages["suspension"] = Suspension(
-            channels, n, mode=config.suspension, oracle_orientation=config.oracle_orientation,
-            oracle_segmentation=config.oracle_segmentation, hidden=config.seed_head_channels,
-        )
+    if config.detector == "full_eon_votenet":  # equivariant up to the proposal
+        stages = {
+            "seeds": SeedExtraction(build_backbone(config)),
+            "voting": EquivariantVoting(channels, n),
+            "aggregation": EquivariantAggregation(
+                channels, config.num_proposals, n, radius=config.aggregation_radius,
+                num_samples=config.aggregation_samples, mlp=config.aggregation_channels, sampling=config.vote_sampling,
+            ),
+            "suspension": RegionSuspension(config.aggregation_channels[-1], n, hidden=config.seed_head_channels),
+        }
     else:
-        stages["suspension"] = InvariantPooling()
-    stages["voting"] = Voting(channels, n)
-    stages["aggregation"] = VoteAggregation(
-        channels, config.num_proposals, n, radius=config.aggregation_radius, num_samples=config.aggregation_samples,
-        mlp=config.aggregation_channels, sampling=config.vote_sampling, use_orientation=uses_suspension,
-    )
+        if config.detector == "pre_eon_votenet":  # suspension one backbone layer earlier
+            seeds = PreSeedExtraction(build_backbone(config))
+            last = plain_last_layer(build_backbone(replace(config, num_rotations=1)).fp_layers[-1], n)
+            stages = {"seeds": seeds, "suspension": PreSuspension(
+                seeds.pre_channels, last, n, mode=config.suspension, hidden=config.seed_head_channels)}
+        elif uses_suspension:
+            stages = {"seeds": SeedExtraction(build_backbone(config)), "suspension": Suspension(
+                channels, n, mode=config.suspension, oracle_orientation=config.oracle_orientation,
+                oracle_segmentation=config.oracle_segmentation, hidden=config.seed_head_channels,
+            )}
+        else:
+            stages = {"seeds": SeedExtraction(build_backbone(config)), "suspension": InvariantPooling()}
+        stages["voting"] = Voting(channels, n)
+        stages["aggregation"] = VoteAggregation(
+            channels, config.num_proposals, n, radius=config.aggregation_radius, num_samples=config.aggregation_samples,
+            mlp=config.aggregation_channels, sampling=config.vote_sampling, use_orientation=uses_suspension,
+        )
     stages["proposal"] = Proposal(
         ProposalHead(config.aggregation_channels[-1], config.num_classes, config.num_heading_bins, config.num_classes)
     )
     stages["resumption"] = Resumption(box_coder, n)
+    if config.detector == "votenet_nocs":
+        stages["nocs"] = NocsHead(config.aggregation_channels[-1])
     stages["postprocess"] = PostProcess(config.conf_threshold, config.nms_iou, config.per_class_proposals)
     return TensorDictSequential(stages)
 
 
-def build_loss(config: DetectorConfig, loss: LossConfig, detector: TensorDictSequential) -> DetectionLoss:
+def build_loss(config: DetectorConfig, loss: LossConfig, detector: TensorDictSequential) -> TensorDictModuleBase:
     """The training loss of a detector built by `build_detector` (shares its box coder)."""
     box_coder = detector["resumption"].box_coder
     detection = VoteNetLoss(
@@ -92,6 +123,12 @@ def build_loss(config: DetectorConfig, loss: LossConfig, detector: TensorDictSeq
         objectness_weight=loss.objectness_weight, semantic_weight=loss.semantic_weight,
     )
     seed = None
-    if isinstance(detector["suspension"], Suspension):
+    if isinstance(detector["suspension"], (Suspension, PreSuspension)):
         seed = SeedLoss(config.num_rotations, loss.background_weight, loss.foreground_weight)
-    return DetectionLoss(detection, seed, seed_weight=loss.seed_weight, scale=loss.scale)
+    total = DetectionLoss(detection, seed, seed_weight=loss.seed_weight, scale=loss.scale)
+    if config.detector == "full_eon_votenet":  # no seed heads: supervise the region orientation
+        region = RegionOrientationLoss(config.num_rotations, loss.near_threshold)
+        return AuxiliaryLoss(total, region, "region_orientation", loss.seed_weight)
+    if config.detector == "votenet_nocs":
+        return AuxiliaryLoss(total, NocsLoss(loss.near_threshold), "nocs", loss.nocs_weight)
+    return total

@@ -1,0 +1,229 @@
+"""FullEON (paper Sec. 5.4, Table 6): equivariant through vote aggregation, decomposed only at the
+proposal (scene-level equivariance over the whole feature extraction).
+
+    seeds [B,S,C,G] -> EquivariantVoting -> EquivariantAggregation [B,R,C',G]
+        -> RegionSuspension (h~, invariant region feature) -> Proposal -> Resumption
+
+Votes: every branch predicts an offset in its own frame with the same MLP; the offsets are rotated
+by g to the scene frame and averaged over the branches (an equivariant vector). Regions: member
+offsets are rotated by g^-1 for branch g, a per-branch shared MLP, max over members, group mix.
+At the proposal an orientation head scores every branch of the region feature; h~ is its arg-max
+(uniform weights over exact ties, `orientation_weights`) and the invariant feature is f(h~).
+
+Training: there are no seed heads; the region orientation is supervised by
+`RegionOrientationLoss`, the symmetry-aware cross-entropy of EON's seed loss applied to regions
+with the bin of their assigned gt box (positives: region centre within ``near_threshold`` of the
+nearest gt centre, VoteNet's assignment).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import Tensor, nn
+
+from eon.data.labels import equivalent_bins
+from eon.geometry.group import group_matrices
+from eon.modules.suspension import orientation_weights
+from eon.modules.voting import VoteGenerator, rotate_by_matrices
+from eon.nn.group_conv import GroupMixBlock
+from eon.nn.mlp import SharedMLP
+from eon.nn.pointnet2 import rotate_per_branch
+from eon.ops import ball_query, farthest_point_sample, gather
+
+
+class EquivariantVoting(TensorDictModuleBase):
+    """Reads (seed, xyz) [B,S,3], (seed, features_eqv) [B,S,C,G].
+
+    Writes (vote, xyz) [B,S,3], (vote, offset) [B,S,3] scene frame and (vote, features_eqv)
+    [B,S,C,G] (seed feature + per-branch residual, L2-normalised per branch).
+    """
+
+    def __init__(self, channels: int, num_rotations: int):
+        super().__init__()
+        self.generator = VoteGenerator(channels)
+        self.num_rotations = num_rotations
+        self.register_buffer("rotations", group_matrices(num_rotations), persistent=False)
+        self.in_keys = [("seed", "xyz"), ("seed", "features_eqv")]
+        self.out_keys = [("vote", "xyz"), ("vote", "offset"), ("vote", "features_eqv")]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        per_branch = td["seed", "features_eqv"].transpose(-1, -2)  # [B,S,G,C]
+        if per_branch.shape[-2] != self.num_rotations:
+            raise ValueError(f"voting expects {self.num_rotations} group elements, seed features have {per_branch.shape[-2]}")
+        offset_branch, residual = self.generator(per_branch)  # [B,S,G,3] in branch g's frame
+        offset = rotate_by_matrices(self.rotations.to(offset_branch.dtype), offset_branch).mean(dim=-2)
+        features = per_branch + residual
+        features = features / features.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+        td.set(("vote", "xyz"), td["seed", "xyz"] + offset)
+        td.set(("vote", "offset"), offset)
+        td.set(("vote", "features_eqv"), features.transpose(-1, -2))
+        return td
+
+
+class EquivariantAggregation(TensorDictModuleBase):
+    """Reads (vote, xyz), (vote, features_eqv) [B,S,C,G], (seed, xyz).
+
+    Writes (region, xyz) [B,R,3], (region, features_eqv) [B,R,C',G], (region, members) [B,R,k],
+    (region, member_count) [B,R]. Centres and members as `VoteAggregation`.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        num_proposals: int,
+        num_rotations: int,
+        radius: float = 0.3,
+        num_samples: int = 16,
+        mlp: tuple[int, ...] = (128, 128, 128),
+        sampling: Literal["vote_fps", "seed_fps"] = "vote_fps",
+    ):
+        super().__init__()
+        if sampling not in ("vote_fps", "seed_fps"):
+            raise ValueError(f"sampling must be 'vote_fps' or 'seed_fps', got {sampling!r}")
+        self.num_proposals = num_proposals
+        self.num_rotations = num_rotations
+        self.radius = radius
+        self.num_samples = num_samples
+        self.sampling = sampling
+        self.mlp = SharedMLP((in_channels + 3, *mlp))
+        self.mix = GroupMixBlock(mlp[-1], num_rotations)
+        self.out_channels = mlp[-1]
+        self.in_keys = [("vote", "xyz"), ("vote", "features_eqv"), ("seed", "xyz")]
+        self.out_keys = [("region", k) for k in ("xyz", "features_eqv", "members", "member_count")]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        vote_xyz, vote_features = td["vote", "xyz"], td["vote", "features_eqv"]
+        if vote_xyz.shape[1] < self.num_proposals:
+            raise ValueError(f"{vote_xyz.shape[1]} votes are fewer than num_proposals={self.num_proposals}")
+        sample_from = vote_xyz if self.sampling == "vote_fps" else td["seed", "xyz"]
+        region_xyz = gather(vote_xyz, farthest_point_sample(sample_from.detach(), self.num_proposals))
+        members, count = ball_query(vote_xyz.detach(), region_xyz.detach(), self.radius, self.num_samples)
+
+        offsets = (gather(vote_xyz, members) - region_xyz.unsqueeze(2)) / self.radius  # [B,R,k,3]
+        grouped = torch.cat([
+            rotate_per_branch(offsets, self.num_rotations),  # [B,R,G,k,3]: branch g sees g^-1 offsets
+            gather(vote_features, members).movedim(-1, 2),  # [B,R,G,k,C]
+        ], dim=-1)
+        per_branch = self.mlp(grouped).amax(dim=-2)  # [B,R,G,C']
+        td.set(("region", "xyz"), region_xyz)
+        td.set(("region", "features_eqv"), self.mix(per_branch.movedim(2, -1)))
+        td.set(("region", "members"), members)
+        td.set(("region", "member_count"), count)
+        return td
+
+
+def tie_break_orientation(weights: Tensor, direction: Tensor) -> Tensor:
+    """long [B,R]: the element with weight > 0 (the tied maxima) whose direction is closest to the
+    equivariant vector ``direction`` [B,R,3] (largest dot product with (cos, sin) of its angle).
+
+    A first-index arg-max over tied elements would not rotate with the scene; rotating the scene
+    rotates ``direction`` and the tied set together, so this choice does.
+    """
+    rotations = group_matrices(weights.shape[-1], dtype=direction.dtype, device=direction.device)
+    axes = rotations[:, :2, 0]  # [G,2] = (cos, sin) of each element, exact for multiples of 90 degrees
+    score = (direction[..., None, :2] * axes).sum(dim=-1)  # [B,R,G]
+    return score.masked_fill(weights <= 0, -torch.inf).argmax(dim=-1)
+
+
+class RegionSuspension(TensorDictModuleBase):
+    """Decomposition at the proposal. Reads (region, features_eqv) [B,R,C,G], (region, xyz),
+    (region, members), (region, member_count), (seed, xyz).
+
+    Writes (region, orientation_logits) [B,R,G], (region, orientation_weights) [B,R,G] (one-hot
+    of h~, uniform over exact ties), (region, orientation) long [B,R] and (region, features)
+    [B,R,C] = f(h~) (the average over exactly tied frames). Exact ties (e.g. a region whose
+    feature is the same in every branch) take the tied frame nearest the direction from the
+    region centre to its members' mean seed point (`tie_break_orientation`).
+    """
+
+    def __init__(self, channels: int, num_rotations: int, hidden: tuple[int, ...] = (64, 64, 64)):
+        super().__init__()
+        self.num_rotations = num_rotations
+        self.head = nn.Sequential(SharedMLP((channels, *hidden)), nn.Linear(hidden[-1], 1))
+        self.in_keys = [("region", "features_eqv"), ("region", "xyz"), ("region", "members"),
+                        ("region", "member_count"), ("seed", "xyz")]
+        self.out_keys = [("region", k) for k in ("orientation_logits", "orientation_weights", "orientation", "features")]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        features_eqv = td["region", "features_eqv"]
+        if features_eqv.shape[-1] != self.num_rotations:
+            raise ValueError(f"suspension expects {self.num_rotations} group elements, region features have {features_eqv.shape[-1]}")
+        logits = self.head(features_eqv.transpose(-1, -2)).squeeze(-1)
+        weights = orientation_weights(logits.detach())
+        members, count = td["region", "members"], td["region", "member_count"]
+        valid = (torch.arange(members.shape[-1], device=members.device) < count.unsqueeze(-1)).unsqueeze(-1)
+        offsets = gather(td["seed", "xyz"].detach(), members) - td["region", "xyz"].detach().unsqueeze(2)
+        direction = (offsets * valid).sum(dim=2)  # [B,R,3], rotates with the scene
+        td.set(("region", "orientation_logits"), logits)
+        td.set(("region", "orientation_weights"), weights)
+        td.set(("region", "orientation"), tie_break_orientation(weights, direction))
+        td.set(("region", "features"), (features_eqv * weights.unsqueeze(-2)).sum(dim=-1))
+        return td
+
+
+def assign_regions(region_xyz: Tensor, gt_boxes: Tensor, gt_mask: Tensor, near_threshold: float) -> tuple[Tensor, Tensor]:
+    """VoteNet's proposal assignment: (index long [B,R] of the nearest valid gt centre, positive
+    bool [B,R]: that centre is closer than ``near_threshold``)."""
+    if gt_boxes.shape[1] == 0:
+        zeros = torch.zeros(region_xyz.shape[:2], dtype=torch.long, device=region_xyz.device)
+        return zeros, zeros.bool()
+    far = torch.where(gt_mask, 0.0, 1e6).unsqueeze(1)  # padded gt pushed far away
+    nearest, assignment = (torch.cdist(region_xyz, gt_boxes[..., :3]) + far).min(dim=-1)
+    return assignment, nearest < near_threshold
+
+
+class RegionOrientationLoss(TensorDictModuleBase):
+    """("loss", "region_orientation"): symmetry-aware orientation CE of positive regions (minimum
+    over the bins equivalent under the assigned object's symmetry)."""
+
+    def __init__(self, num_rotations: int, near_threshold: float = 0.3):
+        super().__init__()
+        self.num_rotations = num_rotations
+        self.near_threshold = near_threshold
+        self.in_keys = [("region", "xyz"), ("region", "orientation_logits"), ("gt", "boxes"), ("gt", "symmetry"), ("gt", "mask")]
+        self.out_keys = [("loss", "region_orientation")]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        logits = td["region", "orientation_logits"]
+        gt_boxes = td["gt", "boxes"]
+        assignment, positive = assign_regions(td["region", "xyz"], gt_boxes, td["gt", "mask"], self.near_threshold)
+        if gt_boxes.shape[1] == 0:
+            loss = logits.sum() * 0.0
+        else:
+            yaw = torch.gather(gt_boxes[..., 6], 1, assignment)
+            symmetry = torch.gather(td["gt", "symmetry"], 1, assignment)
+            allowed = equivalent_bins(yaw, symmetry, self.num_rotations)
+            best = torch.log_softmax(logits, dim=-1).masked_fill(~allowed, -math.inf).amax(dim=-1)
+            best = torch.where(positive, best, torch.zeros_like(best))
+            loss = -best.sum() / (positive.sum() + 1e-6)
+        return TensorDict({"loss": {"region_orientation": loss}}, batch_size=[])
+
+
+class AuxiliaryLoss(TensorDictModuleBase):
+    """A detector loss plus one extra term: ("loss", "total") += scale * weight * extra.
+
+    ``base`` is an `eon.losses.DetectionLoss` (its ``scale`` is reused), ``extra`` a loss module
+    writing ("loss", ``name``).
+    """
+
+    def __init__(self, base: TensorDictModuleBase, extra: TensorDictModuleBase, name: str, weight: float):
+        super().__init__()
+        self.base = base
+        self.extra = extra
+        self.name = name
+        self.weight = weight
+        self.in_keys = list(dict.fromkeys(base.in_keys + extra.in_keys))
+        self.out_keys = base.out_keys + [("loss", name)]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        losses = self.base(td)
+        term = self.extra(td)["loss", self.name]
+        losses.set(("loss", self.name), term)
+        losses.set(("loss", "total"), losses["loss", "total"] + self.base.scale * self.weight * term)
+        return losses
