@@ -25,6 +25,7 @@ from eon.data.collate import collate_scenes
 from eon.data.pointcloud_io import read_point_cloud, write_box_wireframes_ply
 from eon.data.schema import make_scene
 from eon.experiment import ExperimentConfig, class_names, experiment_from_dict, load_experiment, scene_transform
+from eon.pipeline import load_detector
 from eon.train.checkpoint import CheckpointError, load_checkpoint
 
 FRAME = "scene (z up)"
@@ -99,8 +100,6 @@ def predict_file(checkpoint, input, out=None, config=None, rrd=None, ply=None, o
     wireframes. ``num_features``: the F of a ``.bin`` file (rows of 3 + F float32); default 3
     (RGB) for a colour model, else 0. Returns the JSON document.
     """
-    from eon.pipeline import load_detector
-
     state = load_checkpoint(checkpoint, map_location="cpu")
     experiment = resolve_config(state, checkpoint, config, overrides)
     del state
