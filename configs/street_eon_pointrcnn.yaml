@@ -1,0 +1,48 @@
+name: street_eon_pointrcnn
+description: EON-PointRCNN (equivariant PointNet++ over C_4) on procedural streets, CPU-sized
+data:
+  dataset: procedural_street
+  num_points: 4096
+  max_objects: 32
+  augment: {flip: true, rotate_degrees: 45.0}
+  eval_splits: [val]
+model:
+  detector: eon_pointrcnn
+  num_rotations: 4
+  num_classes: 3
+  input_features: 1
+  pointnet2:
+    npoints: [1024, 256, 64, 16]
+    radii: [0.8, 1.6, 3.2, 6.4]
+    nsamples: [16, 16, 16, 8]
+    sa_channels: [[16, 32], [32, 64], [64, 64], [64, 128]]
+    fp_channels: [[64], [64], [32]]
+  seed_head_channels: [32]
+  point_head_channels: [64]
+  num_candidates: 256
+  num_rois: 32
+  roi_nms_iou: 0.8
+  pool_points: 64
+  pool_margin: 1.0
+  refinement:
+    npoints: [32]
+    radii: [0.8]
+    nsamples: [16]
+    sa_channels: [[32, 64]]
+    global_channels: [64, 128]
+    xyz_channels: 32
+    head_channels: [64]
+  conf_threshold: 0.1
+  nms_iou: 0.1
+loss: {}
+train:
+  epochs: 20
+  batch_size: 4
+  lr: 0.002
+  lr_decay_epochs: [12, 16]
+  grad_clip_norm: 10.0
+  bn_momentum_step: 5
+  log_every: 10
+eval:
+  batch_size: 4
+  iou_thresholds: [0.7, 0.5]
