@@ -33,6 +33,8 @@ from eon.modules.pointrcnn_refine import Refinement, RefinementNet
 from eon.modules.pointrcnn_roi import RoIPooling, RoISelection
 from eon.nn.backbones import PointNet2Backbone
 
+POINTRCNN_DETECTORS = ("pointrcnn", "eon_pointrcnn")
+
 
 def _kitti_backbone() -> PointNet2BackboneConfig:
     # OpenPCDet's PointRCNN backbone with one (the larger) radius per SA layer; FP back to SA1

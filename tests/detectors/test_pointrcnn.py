@@ -238,3 +238,29 @@ def test_config_and_build_errors():
         PointRCNNConfig(pool_points=64)
     with pytest.raises(ValueError, match=r"mean_sizes must be \[3,3\]"):
         build_pointrcnn(PointRCNNConfig(**TINY), torch.ones(10, 3))
+
+
+def test_eon_pointrcnn_is_equivariant_on_procedural_streets():
+    from eon.data.procedural_street import ProceduralStreet
+    from eon.data.transforms import ResamplePoints
+
+    streets = ProceduralStreet("val", 2, seed=5, transform=ResamplePoints(2048, seed=0))
+    street_batch = collate_scenes([streets[0], streets[1]], max_objects=32)
+    _, model, _ = _build()
+    report = scene_equivariance(model, street_batch, 4)
+    assert report.passed, report.format()
+
+
+@pytest.mark.parametrize("name", ["kitti_pointrcnn", "kitti_eon_pointrcnn", "street_pointrcnn", "street_eon_pointrcnn"])
+def test_shipped_configs_build(name):
+    from pathlib import Path
+
+    from eon.config import from_dict, load_yaml
+
+    path = Path(__file__).resolve().parents[2] / "configs" / f"{name}.yaml"
+    data = load_yaml(path)
+    config = from_dict(PointRCNNConfig, data["model"], str(path), "model.")
+    loss_config = from_dict(PointRCNNLossConfig, data.get("loss") or {}, str(path), "loss.")
+    assert config.equivariant == name.split("_")[1].startswith("eon")
+    model = build_pointrcnn(config, MEAN_SIZES)
+    build_pointrcnn_loss(config, loss_config, model)
