@@ -5,6 +5,7 @@ data:
   num_points: 4096
   max_objects: 32
   augment: {flip: true, rotate_degrees: 45.0}
+  street: {num_train_scenes: 400, num_val_scenes: 40}
   eval_splits: [val]
 model:
   detector: eon_pointrcnn
