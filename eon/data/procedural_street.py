@@ -365,10 +365,10 @@ class _Street:
                         yaw = (0.0 if side == 0 or rng.random() < 0.2 else math.pi) + rng.normal(0.0, math.radians(3))
                     self.place(CAR, u, v + rng.normal(0.0, 0.15), yaw, margin=0.2)
                 u += (3.0 if self.angled[side] else 5.5) + rng.exponential(2.0)
-        for _ in range(int(rng.integers(1, 8))):  # moving cars in the lanes
+        for _ in range(int(rng.integers(2, 10))):  # moving cars in the lanes
             lane = int(rng.integers(self.lanes))
             yaw = (0.0 if lane < self.lanes / 2 else math.pi) + rng.normal(0.0, math.radians(2))
-            self.place(CAR, rng.uniform(-30.0, 70.0), lanes[lane] + rng.normal(0.0, 0.25), yaw, margin=1.0)
+            self.place(CAR, rng.uniform(-30.0, 70.0), lanes[lane] + rng.normal(0.0, 0.25), yaw, margin=0.8)
         if self.cross is not None:  # traffic on and turning into the cross street
             c, w = self.cross
             for _ in range(int(rng.integers(0, 4))):
@@ -731,8 +731,7 @@ class ProceduralStreet(Dataset):
         points, instance, intensity = points[keep], instance[keep], intensity[keep]
 
         source = f"ProceduralStreet({self.split}, seed={self.seed})[{index}]"
-        self._annotations[index] = _annotations(f"{self.split}-{self.seed}-{index:06d}", boxes, labels, blocked)
-        return make_scene(
+        scene = make_scene(
             torch.from_numpy(points).float(),
             torch.from_numpy(intensity[:, None]).float(),
             torch.from_numpy(instance),
@@ -743,6 +742,10 @@ class ProceduralStreet(Dataset):
             source=source,
             num_classes=len(KITTI_CLASSES),
         )
+        # annotate the boxes exactly as the scene holds them (float32, yaw wrapped)
+        lidar_boxes = scene["gt", "boxes"].double().numpy()
+        self._annotations[index] = _annotations(f"{self.split}-{self.seed}-{index:06d}", lidar_boxes, labels, blocked)
+        return scene
 
     def frame_annotations(self, index: int, calib: KittiCalib | None = None) -> KittiFrame:
         """KITTI-style annotations of scene ``index`` (types, 2D boxes, truncation, occlusion,
