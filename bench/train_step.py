@@ -39,7 +39,8 @@ def run_one(args) -> None:
     model = build_detector(config, PROCEDURAL_MEAN_SIZES).train()
     loss_module = build_loss(config, LossConfig(), model)
     optimiser = torch.optim.Adam(model.parameters(), lr=1e-3)
-    dataset = ProceduralIndoor("train", args.batch, seed=0, transform=Compose([ResamplePoints(args.points, seed=0), HeightFeature()]))
+    transform = Compose([ResamplePoints(args.points, seed=0), HeightFeature()])
+    dataset = ProceduralIndoor("train", args.batch, seed=0, transform=transform)
     batch = collate_scenes([dataset[i] for i in range(args.batch)], max_objects=64)
     before = _rss_gb()
     times = []

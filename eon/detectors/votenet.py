@@ -3,14 +3,17 @@ with different stages plugged in.
 
     seeds -> suspension -> voting -> aggregation -> proposal -> resumption -> postprocess
 
-| detector          | seeds (backbone)             | suspension                     | region orientation |
-|-------------------|------------------------------|--------------------------------|--------------------|
-| votenet           | plain (G = 1)                | InvariantPooling               | none (scene frame) |
-| eon_votenet       | equivariant over C_N         | Suspension                     | mode of seeds' g~  |
-| ion_votenet       | equivariant over C_N         | InvariantPooling               | none               |
-| pre_eon_votenet   | equivariant but the last FP  | PreSuspension (one level up)   | mode of seeds' g~  |
-| full_eon_votenet  | equivariant over C_N         | RegionSuspension (after equivariant voting + aggregation) | region head |
-| votenet_nocs      | plain (G = 1)                | InvariantPooling               | none; a "nocs" stage after resumption refines the yaw |
+| detector          | seeds (backbone)            | suspension                   | region orientation |
+|-------------------|-----------------------------|------------------------------|--------------------|
+| votenet           | plain (G = 1)               | InvariantPooling             | none (scene frame) |
+| eon_votenet       | equivariant over C_N        | Suspension                   | mode of seeds' g~  |
+| ion_votenet       | equivariant over C_N        | InvariantPooling             | none               |
+| pre_eon_votenet   | equivariant but the last FP | PreSuspension (level before) | mode of seeds' g~  |
+| full_eon_votenet  | equivariant over C_N        | RegionSuspension (*)         | region head        |
+| votenet_nocs      | plain (G = 1)               | InvariantPooling             | none (**)          |
+
+(*) after equivariant voting and aggregation: seeds -> voting -> aggregation -> suspension -> ...
+(**) a "nocs" stage after resumption replaces the heading by the NOCS pose estimate.
 
 With N = 1 `eon_votenet` computes exactly VoteNet's function (the suspension of a single branch
 is the identity and every rotation is the identity) plus a foreground head.

@@ -55,7 +55,9 @@ class EquivariantVoting(TensorDictModuleBase):
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         per_branch = td["seed", "features_eqv"].transpose(-1, -2)  # [B,S,G,C]
         if per_branch.shape[-2] != self.num_rotations:
-            raise ValueError(f"voting expects {self.num_rotations} group elements, seed features have {per_branch.shape[-2]}")
+            raise ValueError(
+                f"voting expects {self.num_rotations} group elements, seed features have {per_branch.shape[-2]}"
+            )
         offset_branch, residual = self.generator(per_branch)  # [B,S,G,3] in branch g's frame
         offset = rotate_by_matrices(self.rotations.to(offset_branch.dtype), offset_branch).mean(dim=-2)
         features = per_branch + residual
@@ -153,7 +155,9 @@ class RegionSuspension(TensorDictModuleBase):
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         features_eqv = td["region", "features_eqv"]
         if features_eqv.shape[-1] != self.num_rotations:
-            raise ValueError(f"suspension expects {self.num_rotations} group elements, region features have {features_eqv.shape[-1]}")
+            raise ValueError(
+                f"suspension expects {self.num_rotations} group elements, region features have {features_eqv.shape[-1]}"
+            )
         logits = self.head(features_eqv.transpose(-1, -2)).squeeze(-1)
         weights = orientation_weights(logits.detach())
         members, count = td["region", "members"], td["region", "member_count"]
@@ -186,7 +190,8 @@ class RegionOrientationLoss(TensorDictModuleBase):
         super().__init__()
         self.num_rotations = num_rotations
         self.near_threshold = near_threshold
-        self.in_keys = [("region", "xyz"), ("region", "orientation_logits"), ("gt", "boxes"), ("gt", "symmetry"), ("gt", "mask")]
+        self.in_keys = [("region", "xyz"), ("region", "orientation_logits"),
+                        ("gt", "boxes"), ("gt", "symmetry"), ("gt", "mask")]
         self.out_keys = [("loss", "region_orientation")]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:

@@ -49,8 +49,9 @@ class PreSeedExtraction(TensorDictModuleBase):
     def __init__(self, backbone: nn.Module):
         super().__init__()
         if len(backbone.fp_layers) < 1:
-            raise ValueError("pre_eon_votenet needs a backbone with at least one FP layer (num_seeds above the deepest level)")
-        self.last_layer_channels = _out_channels(backbone.fp_layers[-1])
+            raise ValueError(
+                "pre_eon_votenet needs a backbone with at least one FP layer (num_seeds above the deepest level)"
+            )
         backbone.fp_layers = backbone.fp_layers[:-1]
         self.backbone = backbone
         num_fp = len(backbone.fp_layers)
