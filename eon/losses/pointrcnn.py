@@ -26,7 +26,7 @@ from eon.geometry.box_coder import BoxCoder
 from eon.geometry.group import TWO_PI, group_matrices, wrap_angle
 from eon.geometry.iou import box_iou_3d
 from eon.losses.detection import SeedLoss, _masked_mean
-from eon.modules.pointrcnn_points import BinCoder, _pick
+from eon.modules.pointrcnn_points import BinCoder, pick
 from eon.modules.pointrcnn_refine import encode_residuals
 from eon.modules.suspension import seed_labels
 from eon.modules.voting import rotate_by_matrices
@@ -117,15 +117,15 @@ class PointRCNNLoss(TensorDictModuleBase):
             bins, residual = self.loc_coder.encode(offset[..., axis])
             logits = p[f"{name}_bin_logits"]
             location = location + F.cross_entropy(logits.transpose(1, 2), bins, reduction="none")
-            location = location + _smooth_l1(_pick(p[f"{name}_residuals"], bins) - residual)
+            location = location + _smooth_l1(pick(p[f"{name}_residuals"], bins) - residual)
         location = location + _smooth_l1(p["z_offset"] - offset[..., 2])
 
         heading_bin, heading_res = self.box_coder.encode_heading(yaw)
         heading = F.cross_entropy(p["heading_logits"].transpose(1, 2), heading_bin, reduction="none")
-        heading = heading + _smooth_l1(_pick(p["heading_residuals"], heading_bin) - heading_res)
+        heading = heading + _smooth_l1(pick(p["heading_residuals"], heading_bin) - heading_res)
 
         size_target = self.box_coder.encode_size(size, label)
-        size_loss = _smooth_l1(_pick(p["size_residuals"], label) - size_target).sum(dim=-1)
+        size_loss = _smooth_l1(pick(p["size_residuals"], label) - size_target).sum(dim=-1)
         point_class = F.cross_entropy(p["class_logits"].transpose(1, 2), label, reduction="none")
         return {
             "point_class": _masked_mean(point_class, foreground),

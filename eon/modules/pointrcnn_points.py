@@ -91,7 +91,7 @@ class PointHead(TensorDictModuleBase):
         return td
 
 
-def _pick(values: Tensor, index: Tensor) -> Tensor:
+def pick(values: Tensor, index: Tensor) -> Tensor:
     """values [...,N(,F)] at index long [...] along the N axis -> [...(,F)]."""
     if values.dim() == index.dim() + 1:
         return torch.gather(values, -1, index.unsqueeze(-1)).squeeze(-1)
@@ -121,22 +121,24 @@ class PointResumption(TensorDictModuleBase):
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         p = td["point"]
-        offset_x = self.loc_coder.decode(p["x_bin_logits"].argmax(-1), _pick(p["x_residuals"], p["x_bin_logits"].argmax(-1)))
-        offset_y = self.loc_coder.decode(p["y_bin_logits"].argmax(-1), _pick(p["y_residuals"], p["y_bin_logits"].argmax(-1)))
-        offset = torch.stack([offset_x, offset_y, p["z_offset"]], dim=-1)  # seed frame [B,S,3]
+        planar = []
+        for name in ("x", "y"):
+            bins = p[f"{name}_bin_logits"].argmax(-1)
+            planar.append(self.loc_coder.decode(bins, pick(p[f"{name}_residuals"], bins)))
+        offset = torch.stack([*planar, p["z_offset"]], dim=-1)  # seed frame [B,S,3]
         weights = td["seed", "orientation_weights"].to(offset.dtype)  # [B,S,G]
         rotated = rotate_by_matrices(self.rotations.to(offset.dtype), offset.unsqueeze(-2))  # [B,S,G,3]
         centre = td["seed", "xyz"] + (weights.unsqueeze(-1) * rotated).sum(dim=-2)
 
         heading_bin = p["heading_logits"].argmax(-1)
-        yaw_inv = self.box_coder.decode_heading(heading_bin, _pick(p["heading_residuals"], heading_bin))
+        yaw_inv = self.box_coder.decode_heading(heading_bin, pick(p["heading_residuals"], heading_bin))
         orientation = weights.argmax(dim=-1)
         yaw = wrap_angle(yaw_inv + orientation.to(offset.dtype) * (TWO_PI / self.num_rotations))
 
         class_probs = torch.softmax(p["class_logits"], dim=-1)
         labels = class_probs.argmax(dim=-1)
         # an untrained head can decode non-positive sizes; boxes must stay valid for IoU/NMS
-        size = self.box_coder.decode_size(labels, _pick(p["size_residuals"], labels)).clamp_min(1e-3)
+        size = self.box_coder.decode_size(labels, pick(p["size_residuals"], labels)).clamp_min(1e-3)
 
         td.set(("point", "boxes"), torch.cat([centre, size, yaw.unsqueeze(-1)], dim=-1))
         td.set(("point", "scores"), torch.sigmoid(td["seed", "foreground_logits"]))

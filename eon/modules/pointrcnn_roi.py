@@ -97,8 +97,9 @@ def points_in_rois(points: Tensor, rois: Tensor, margin: float, num_points: int)
     position = torch.arange(num, device=points.device).expand_as(inside)
     first_inside = torch.where(inside, position, num).sort(dim=-1).values[..., :num_points]
     count = inside.sum(dim=-1).clamp_max(num_points)
-    if first_inside.shape[-1] < num_points:  # fewer points than slots
-        first_inside = torch.cat([first_inside, first_inside.new_full((*first_inside.shape[:-1], num_points - num), num)], -1)
+    if num < num_points:  # fewer points than slots: pad with "none"
+        pad = first_inside.new_full((*first_inside.shape[:-1], num_points - num), num)
+        first_inside = torch.cat([first_inside, pad], dim=-1)
     index = torch.where(first_inside == num, first_inside[..., :1], first_inside)
     index = torch.where(index == num, 0, index)
     local = torch.gather(local_all, 2, index.unsqueeze(-1).expand(*index.shape, 3))
