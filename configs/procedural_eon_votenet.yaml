@@ -1,5 +1,5 @@
 name: procedural_eon_votenet
-description: EON-VoteNet (KPConv backbone, C_4) on procedural rooms, CPU-sized
+description: EON-VoteNet (KPConv, C_4) on procedural rooms, CPU-sized (the procedural counterpart of scan2cad_eon_votenet)
 data:
   dataset: procedural
   num_points: 8000

@@ -83,7 +83,7 @@ def cmd_predict(args) -> int:
     from eon.predict import predict_file
 
     predict_file(args.checkpoint, args.input, out=args.out, config=args.config, rrd=args.rrd, ply=args.ply,
-                 overrides=args.overrides, score_threshold=args.score_threshold)
+                 overrides=args.overrides, score_threshold=args.score_threshold, num_features=args.features)
     return 0
 
 
@@ -171,6 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rrd", default=None, help="also write a rerun recording")
     p.add_argument("--ply", default=None, help="also write a PLY of the box wireframes")
     p.add_argument("--score-threshold", type=float, default=0.3)
+    p.add_argument("--features", type=int, default=None,
+                   help="feature columns after x,y,z in a .bin file (default: 3 for a colour model, else 0)")
     p.add_argument("overrides", nargs="*", help="key=value config overrides")
     p.set_defaults(func=cmd_predict)
 

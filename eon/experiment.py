@@ -35,6 +35,7 @@ class ProceduralDataConfig:
     occlusion: bool = True
     noise: float = 0.01
     density: float = 450.0
+    cache: bool = False  # keep generated scenes in memory (before resampling/augmentation)
 
     def __post_init__(self):
         if self.num_train_scenes < 1 or self.num_val_scenes < 1:
@@ -134,9 +135,33 @@ def resolve_config_path(name_or_path: str | Path) -> Path:
 
 
 def load_experiment(name_or_path: str | Path, overrides: list[str] = ()) -> ExperimentConfig:
+    """Load, merge onto its ``base`` (if any), apply overrides, validate."""
     path = resolve_config_path(name_or_path)
-    data = apply_overrides(load_yaml(path), list(overrides))
+    data = apply_overrides(load_config_tree(path), list(overrides))
     return from_dict(ExperimentConfig, data, source=str(path))
+
+
+def load_config_tree(path: Path, seen: tuple = ()) -> dict:
+    """A config file as a mapping. ``base: NAME`` names another config (a shipped name or a path
+    relative to this file) whose values this file's values override, section by section."""
+    data = load_yaml(path)
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ConfigError(f"{path}: 'base' must be the name of another config, got {base!r}")
+    relative = path.parent / base
+    base_path = relative if relative.is_file() else resolve_config_path(base)
+    if base_path.resolve() in seen:
+        raise ConfigError(f"{path}: 'base' chain loops back to {base_path}")
+    return _merge(load_config_tree(base_path, seen + (path.resolve(),)), data)
+
+
+def _merge(base: dict, update: dict) -> dict:
+    out = dict(base)
+    for key, value in update.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
 
 
 def experiment_from_dict(data: dict, source: str = "<config>") -> ExperimentConfig:
@@ -201,10 +226,11 @@ def build_dataset(data: DataConfig, split: str, train: bool):
 
         p = data.procedural
         num = p.num_train_scenes if split == "train" else p.num_val_scenes
-        return ProceduralIndoor(
+        scenes = ProceduralIndoor(
             split, num, seed=p.seed, orientation=p.orientation, occlusion=p.occlusion, noise=p.noise,
-            density=p.density, transform=transform,
+            density=p.density,
         )
+        return _Transformed(_Cached(scenes) if p.cache else scenes, transform)
     if data.dataset == "scannet_scan2cad":
         from eon.data.scan2cad import ScanNetScan2CAD
 
@@ -216,6 +242,22 @@ def build_dataset(data: DataConfig, split: str, train: bool):
     from eon.data.scannet import ScanNetMMDet3D
 
     return _Transformed(ScanNetMMDet3D(data.root), transform)
+
+
+class _Cached(torch.utils.data.Dataset):
+    """Memoise the scenes of a deterministic dataset (generated once, then reused every epoch)."""
+
+    def __init__(self, dataset):
+        self.dataset, self.cache = dataset, {}
+        self.classes = getattr(dataset, "classes", None)
+
+    def __len__(self):
+        return len(self.dataset)
+
+    def __getitem__(self, index):
+        if index not in self.cache:
+            self.cache[index] = self.dataset[index]
+        return self.cache[index]
 
 
 class _Transformed(torch.utils.data.Dataset):

@@ -1,0 +1,4 @@
+base: procedural_eon_votenet
+name: procedural_eon_votenet_oracle_orientation
+description: "Oracle: EON-VoteNet with ground-truth orientation at training and test"
+model: {oracle_orientation: true}

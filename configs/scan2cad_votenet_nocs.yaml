@@ -1,0 +1,4 @@
+base: scan2cad_votenet
+name: scan2cad_votenet_nocs
+description: "Baseline VoteNet+NOCS (supplement): a NOCS head whose estimated pose refines the heading"
+model: {detector: votenet_nocs}

@@ -1,0 +1,123 @@
+"""`eon demo`: train EON-VoteNet and VoteNet on procedural rooms, evaluate both, compare.
+
+Both models use the same data, seeds, schedule and budget (configs/demo_eon_votenet.yaml and
+configs/demo_votenet.yaml differ only in the detector). The demo trains each, evaluates both on
+the validation rooms and on the "unusual" split (objects at orientations unusual for the layout),
+prints the paper-style tables side by side, checks the equivariance contract of both trained
+models, and writes ``demo.rrd``: a rerun recording of one validation room with the ground truth
+and both models' detections (open it with ``rerun runs/demo/demo.rrd``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from eon.eval.indoor import format_methods_table
+from eon.experiment import class_names, load_experiment
+from eon.pipeline import evaluate, eval_datasets, load_detector, train, write_json
+
+DEMO_CONFIGS = {"VoteNet": "demo_votenet", "EON-VoteNet": "demo_eon_votenet"}
+
+
+def run_demo(out_dir: str | Path = "runs/demo", quick: bool = False) -> dict:
+    out_dir = Path(out_dir)
+    overrides = ["train.epochs=1", "data.procedural.num_train_scenes=16", "data.procedural.num_val_scenes=4"] if quick else []
+    results, detectors, configs = {}, {}, {}
+    started = time.perf_counter()
+    for method, name in DEMO_CONFIGS.items():
+        config = load_experiment(name, overrides)
+        run_dir = out_dir / name
+        print(f"== training {method} ({config.name}) in {run_dir}", flush=True)
+        tick = time.perf_counter()
+        summary = train(config, run_dir, resume="auto")
+        print(f"   {summary['step']} steps in {time.perf_counter() - tick:.0f} s", flush=True)
+        detector = load_detector(config, summary["checkpoint"])
+        results[method] = {split: evaluate(detector, ds, config) for split, ds in eval_datasets(config).items()}
+        detectors[method], configs[method] = detector, config
+
+    names = class_names(configs["EON-VoteNet"].data)
+    report = []
+    for split in configs["EON-VoteNet"].data.eval_splits:
+        for threshold in configs["EON-VoteNet"].eval.iou_thresholds:
+            by_method = {m: r[split] for m, r in results.items()}
+            report.append(f"procedural {split} split, AP@{threshold:g} (percent)")
+            report.append(format_methods_table(by_method, names, threshold))
+            report.append("")
+    headline = _headline(results, configs["EON-VoteNet"].data.eval_splits)
+    report.append(headline)
+    report.append(_equivariance_lines(detectors, configs))
+    text = "\n".join(report)
+    print(text)
+    recording = write_recording(out_dir / "demo.rrd", detectors, configs["EON-VoteNet"])
+    print(f"wrote {recording} (open it with: rerun {recording})")
+    write_json(out_dir / "results.json", results)
+    (out_dir / "summary.txt").write_text(text + "\n")
+    print(f"demo finished in {time.perf_counter() - started:.0f} s; results in {out_dir}")
+    return results
+
+
+def _headline(results: dict, splits) -> str:
+    lines = ["mAP summary (percent):"]
+    for split in splits:
+        cells = []
+        for method, by_split in results.items():
+            r = by_split[split]
+            cells.append(f"{method} {_pct(r.get('mAP@0.25'))} @0.25 / {_pct(r.get('mAP@0.5'))} @0.5")
+        lines.append(f"  {split:<8} " + " | ".join(cells))
+    return "\n".join(lines)
+
+
+def _pct(value) -> str:
+    return "n/a" if value is None else f"{100 * value:5.1f}"
+
+
+def _equivariance_lines(detectors: dict, configs: dict) -> str:
+    from eon.verify import probe_batch, verify
+
+    lines = ["equivariance of the trained models (scene rotated by C_4; one object turned in place):"]
+    for method, detector in detectors.items():
+        report = verify(detector, probe_batch(configs[method], 1), 4)
+        lines.append(
+            f"  {method:<12} worst box deviation {report.worst:.2e} ({'exact' if report.passed else 'not equivariant'}); "
+            f"object turned in place changes its box size by {100 * report.object_size_change:.1f}%"
+        )
+    return "\n".join(lines)
+
+
+@torch.no_grad()
+def write_recording(path: Path, detectors: dict, config) -> Path:
+    """One validation room: points, ground truth and each model's detections, in a .rrd file."""
+    import rerun as rr
+
+    from dashboards.scene import log_scene
+    from eon.data.collate import collate_scenes
+
+    dataset = eval_datasets(config)["val"]
+    scene = dataset[0]
+    batch = collate_scenes([scene], config.data.max_objects)
+    names = list(class_names(config.data))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    recording = rr.RecordingStream("eon_demo")
+    recording.save(str(path))
+    recording.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    gt_mask = batch["gt", "mask"][0]
+    for method, detector in detectors.items():
+        out = detector(batch.clone())
+        keep = out["detection", "mask"][0] & (out["detection", "scores"][0] > 0.3)
+        log_scene(
+            recording, f"demo/{method}", scene["points"].numpy(), names,
+            gt_boxes=batch["gt", "boxes"][0][gt_mask].numpy(), gt_labels=batch["gt", "labels"][0][gt_mask].numpy(),
+            pred_boxes=out["detection", "boxes"][0][keep].numpy(), pred_labels=out["detection", "labels"][0][keep].numpy(),
+            pred_scores=out["detection", "scores"][0][keep].numpy(),
+        )
+    recording.flush()
+    recording.disconnect()
+    return path
+
+
+def load_results(out_dir: str | Path) -> dict:
+    return json.loads((Path(out_dir) / "results.json").read_text())
