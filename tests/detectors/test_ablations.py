@@ -1,6 +1,7 @@
 """The paper's VoteNet ablations: PreEON, FullEON (exact equivariance) and VoteNet + NOCS."""
 
 import math
+from dataclasses import replace
 
 import pytest
 import torch
@@ -19,7 +20,7 @@ from eon.modules.pre_suspension import ObjectFramePropagation
 from eon.nn.backbones import count_parameters
 from eon.ops import knn
 from eon.verify import scene_equivariance
-from tests.detectors.tiny import tiny_config
+from tests.detectors.tiny import TINY_KPCONV, tiny_config
 
 
 @pytest.fixture(scope="module")
@@ -29,9 +30,20 @@ def batch():
     return collate_scenes([dataset[0], dataset[1]], max_objects=16)
 
 
+# radii wide enough that the seed-level KPConv sees neighbours at its shell kernel points (with the
+# tiny radii the 256 seeds are so sparse that only the centre kernel point sees any, which would
+# make the last layer rotation invariant even in the scene frame)
+WIDE_KPCONV = replace(TINY_KPCONV, radii=(0.8, 1.0, 1.5))
+
+
+def _config(**kwargs):
+    config = tiny_config(**kwargs)
+    return replace(config, kpconv=WIDE_KPCONV) if config.backbone == "kpconv" else config
+
+
 def _detector(seed=0, **kwargs):
     torch.manual_seed(seed)
-    return build_detector(tiny_config(**kwargs), PROCEDURAL_MEAN_SIZES)
+    return build_detector(_config(**kwargs), PROCEDURAL_MEAN_SIZES)
 
 
 def _train_once(model, config, batch):
@@ -48,9 +60,29 @@ def test_ablations_are_exactly_equivariant(batch, detector, backbone):
     report = scene_equivariance(model, batch, 4)
     assert report.passed, report.format()
     # after a training forward (BatchNorm statistics moved) too
-    _train_once(model, tiny_config(detector=detector, backbone=backbone), batch)
+    _train_once(model, _config(detector=detector, backbone=backbone), batch)
     report = scene_equivariance(model, batch, 4)
     assert report.passed, report.format()
+
+
+class SceneFrame(nn.Module):
+    """The last layer with every seed's frame forced to element 0 (the scene frame)."""
+
+    def __init__(self, layer):
+        super().__init__()
+        self.layer = layer
+
+    def forward(self, query_xyz, known_xyz, known, skip, weights):
+        frame = torch.zeros_like(weights)
+        frame[..., 0] = 1.0
+        return self.layer(query_xyz, known_xyz, known, skip, frame)
+
+
+def test_pre_eon_kpconv_last_layer_needs_the_object_frame(batch):
+    model = _detector(detector="pre_eon_votenet")
+    model["suspension"].last_layer = SceneFrame(model["suspension"].last_layer)
+    report = scene_equivariance(model, batch, 4)
+    assert not report.passed and report.center > 0.01, report.format()
 
 
 def test_full_eon_is_equivariant_for_c2(batch):
@@ -79,7 +111,7 @@ def test_graphs_have_the_named_stages(batch):
 ])
 def test_ablations_train(batch, detector, extra):
     n = 1 if detector == "votenet_nocs" else 4
-    config = tiny_config(detector=detector, num_rotations=n)
+    config = _config(detector=detector, num_rotations=n)
     model = _detector(detector=detector, num_rotations=n)
     losses = _train_once(model, config, batch)
     assert torch.isfinite(losses["loss", "total"])
@@ -239,10 +271,6 @@ def test_undetermined_fit_keeps_the_heading():
 def test_new_detectors_reject_oracles_and_short_backbones():
     with pytest.raises(ValueError, match="oracles are implemented for eon_votenet only"):
         build_detector(tiny_config(detector="pre_eon_votenet", oracle_orientation=True), PROCEDURAL_MEAN_SIZES)
-    from dataclasses import replace
-
-    from tests.detectors.tiny import TINY_KPCONV
-
     config = tiny_config(detector="pre_eon_votenet")
     config = replace(config, kpconv=replace(TINY_KPCONV, num_seeds=64))
     with pytest.raises(ValueError, match="at least one FP layer"):
