@@ -49,7 +49,9 @@ RING_ELEVATIONS_DEG = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-
 IMAGE_SHAPE = (375, 1242)
 # An ideal KITTI-like rig: the camera 0.27 m ahead of and 0.08 m below the LiDAR, KITTI's P2 intrinsics.
 CALIB = KittiCalib(
-    P2=np.array([[721.5377, 0.0, 609.5593, 44.85728], [0.0, 721.5377, 172.854, 0.2163791], [0.0, 0.0, 1.0, 0.002745884]]),
+    P2=np.array(
+        [[721.5377, 0.0, 609.5593, 44.85728], [0.0, 721.5377, 172.854, 0.2163791], [0.0, 0.0, 1.0, 0.002745884]]
+    ),
     R0_rect=np.eye(3),
     Tr_velo_to_cam=np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, -0.08], [1.0, 0.0, 0.0, -0.27]]),
 )
@@ -77,6 +79,10 @@ class _Parts:
     def add(self, kind: int, lo, hi, reflectance: float, yaw: float = 0.0) -> None:
         lo, hi = np.asarray(lo, float), np.asarray(hi, float)
         self.rows.append([*(lo + hi) / 2, yaw, *(hi - lo) / 2, kind, reflectance, -1])
+
+    def pillar(self, x: float, y: float, z0: float, z1: float, r: float, reflectance: float) -> None:
+        """A vertical cylinder of radius ``r`` around (x, y) from z0 to z1."""
+        self.add(CYLINDER_Z, (x - r, y - r, z0), (x + r, y + r, z1), reflectance)
 
     def array(self) -> np.ndarray:
         return np.array(self.rows, dtype=float).reshape(-1, 10)
@@ -112,7 +118,7 @@ def _car(rng) -> _Parts:
     p.add(ROUNDED, (back, -half_w, belt - 0.1), (back + cabin, half_w, height), rng.uniform(0.04, 0.1))
     axle = length / 2 - rng.uniform(0.7, 0.95)
     for x in (axle, -axle):
-        for sy in (-1, 1):
+        for sy in (-1, 1):  # wheels, 2 cm inside the body's sides
             y0 = sy * (width / 2 - 0.02) - (0.2 if sy > 0 else 0.0)
             p.add(CYLINDER_Y, (x - r, y0, 0.0), (x + r, y0 + 0.2, 2 * r), rng.uniform(0.03, 0.08))
     return p
@@ -129,11 +135,9 @@ def _pedestrian(rng) -> _Parts:
     p.add(ELLIPSOID, (-head, -0.9 * head, height - 2.3 * head), (head, 0.9 * head, height), skin)
     p.add(ROUNDED, (-depth, -half_w, hip - 0.05), (depth, half_w, shoulder), cloth)
     for sy, sx in ((-1, 1), (1, -1)):  # legs: thigh and shin, one forward one back
-        y = sy * 0.09
-        p.add(CYLINDER_Z, (sx * stride / 2 - 0.075, y - 0.075, hip * 0.45), (sx * stride / 2 + 0.075, y + 0.075, hip), cloth)
-        p.add(CYLINDER_Z, (sx * stride - 0.06, y - 0.06, 0.0), (sx * stride + 0.06, y + 0.06, hip * 0.5), cloth)
-        y = sy * (half_w + 0.05)  # arms swing against the legs
-        p.add(CYLINDER_Z, (-sx * stride / 2 - 0.045, y - 0.045, shoulder - 0.33 * height), (-sx * stride / 2 + 0.045, y + 0.045, shoulder), skin)
+        p.pillar(sx * stride / 2, sy * 0.09, hip * 0.45, hip, 0.075, cloth)
+        p.pillar(sx * stride, sy * 0.09, 0.0, hip * 0.5, 0.06, cloth)
+        p.pillar(-sx * stride / 2, sy * (half_w + 0.05), shoulder - 0.33 * height, shoulder, 0.045, skin)  # arms swing
     if rng.random() < 0.2:  # backpack
         p.add(BOX, (-depth - 0.15, -0.14, hip + 0.1), (-depth, 0.14, shoulder - 0.02), rng.uniform(0.1, 0.4))
     return p
@@ -157,10 +161,11 @@ def _cyclist(rng) -> _Parts:
     lean = rng.uniform(0.15, 0.3)  # riders lean forward: torso and head ahead of the saddle
     shoulder = top - 2.4 * head
     p.add(ROUNDED, (seat_x - 0.08, -0.19, seat_z), (seat_x + lean + 0.08, 0.19, shoulder), cloth)
-    p.add(ELLIPSOID, (seat_x + lean - head, -0.9 * head, top - 2.2 * head), (seat_x + lean + head, 0.9 * head, top), skin)
+    head_x = seat_x + lean
+    p.add(ELLIPSOID, (head_x - head, -0.9 * head, top - 2.2 * head), (head_x + head, 0.9 * head, top), skin)
     for sy in (-1, 1):
         p.add(CYLINDER_Z, (seat_x - 0.06, sy * 0.1 - 0.06, 0.1), (seat_x + 0.2, sy * 0.1 + 0.06, seat_z), cloth)  # legs
-        p.add(BOX, (seat_x + lean, sy * 0.2 - 0.04, seat_z + 0.12), (bar_x, sy * 0.2 + 0.04, shoulder - 0.05), skin)  # arms
+        p.add(BOX, (head_x, sy * 0.2 - 0.04, seat_z + 0.12), (bar_x, sy * 0.2 + 0.04, shoulder - 0.05), skin)  # arms
     return p
 
 
@@ -188,7 +193,7 @@ class StreetLayout:
 
     parts [M,10] (see `place_parts`; owner = object index or -1), boxes [K,7] float64, labels [K],
     ground: z = -SENSOR_HEIGHT + slope[0] x + slope[1] y, road_yaw: direction of the main road,
-    lane_lines / road_edges: v of the painted lines and of the kerbs (road frame, for intensity).
+    lane_lines: v of the painted lines in the road frame (for the intensity).
     """
 
     parts: np.ndarray
@@ -197,7 +202,6 @@ class StreetLayout:
     slope: tuple[float, float] = (0.0, 0.0)
     road_yaw: float = 0.0
     lane_lines: tuple[float, ...] = ()
-    road_edges: tuple[float, float] = (-100.0, 100.0)
 
 
 class _Street:
@@ -249,14 +253,15 @@ class _Street:
         return self.right - offset if side == 0 else self.left + offset
 
     # -- background
-    def add(self, kind, u0, u1, v0, v1, z0, z1, reflectance, free: bool = False) -> None:
-        """A background part with road-frame extents; z relative to the ground under its centre."""
+    def add(self, kind, u0, u1, v0, v1, z0, z1, reflectance, keep_out: bool = False) -> None:
+        """A background part with road-frame extents; z relative to the ground under its centre.
+        ``keep_out``: objects may not stand on its footprint."""
         u, v = (u0 + u1) / 2, (v0 + v1) / 2
         x, y = self.xy(u, v)
         z = self.ground(x, y)
         part = [x, y, z + (z0 + z1) / 2, self.yaw, (u1 - u0) / 2, (v1 - v0) / 2, (z1 - z0) / 2, kind, reflectance, -1]
         self.parts.append(np.array([part]))
-        if free:
+        if keep_out:
             self.free.add(_footprint((u0 - u, v0 - v), (u1 - u, v1 - v), x, y, self.yaw))
 
     def segments(self, length: float) -> list[tuple[float, float]]:
@@ -272,60 +277,68 @@ class _Street:
             out += list(zip(edges[:-1], edges[1:]))
         return out
 
+    def round_part(self, kind, u, v, r, z0, z1, reflectance, keep_out: bool = True) -> None:
+        """A part of radius ``r`` around (u, v): a pole, a trunk, a bush."""
+        self.add(kind, u - r, u + r, v - r, v + r, z0, z1, reflectance, keep_out)
+
     def background(self) -> None:
-        rng = self.rng
         for side in (0, 1):
-            sign = -1.0 if side == 0 else 1.0
-            kerb = self.side_v(side, 0.0)
-            walk = self.sidewalk[side]
-            back = self.side_v(side, walk + 3.0)  # sidewalk, with room for front gardens
-            grey = rng.uniform(0.2, 0.4)
-            for u0, u1 in self.segments(5.0):
-                v0, v1 = sorted((kerb, back))
-                self.add(BOX, u0, u1, v0, v1, -0.3, self.kerb_h, grey)
-                k0, k1 = sorted((kerb, kerb + sign * 0.15))
-                self.add(BOX, u0, u1, k0, k1, -0.3, self.kerb_h + 0.01, grey + 0.1)  # kerbstone
-            u = self.U_MIN + rng.uniform(0.0, 8.0)
-            while u < self.U_MAX:  # building blocks with gaps
-                length = rng.uniform(6.0, 30.0)
-                u0, u1 = u, min(u + length, self.U_MAX)
-                if self.cross is not None:
-                    c, w = self.cross
-                    if u1 > c - w / 2 - 2.0 and u0 < c + w / 2 + 2.0:
-                        u1 = c - w / 2 - 2.0
-                        if u1 - u0 < 3.0:
-                            u = c + w / 2 + 2.0
-                            continue
-                if rng.random() < 0.85:
-                    setback = rng.uniform(0.0, 3.0) if rng.random() < 0.4 else 0.0
-                    f0 = self.side_v(side, walk + setback)
-                    f1 = self.side_v(side, walk + setback + rng.uniform(8.0, 15.0))
-                    v0, v1 = sorted((f0, f1))
-                    self.add(BOX, u0, u1, v0, v1, -0.5, rng.uniform(3.0, 18.0), rng.uniform(0.15, 0.5), free=True)
-                    for _ in range(int(rng.integers(0, 3)) if setback > 1.0 else 0):  # hedge / bushes in front
-                        bu = rng.uniform(u0 + 1, max(u0 + 1.1, u1 - 1))
-                        bv = self.side_v(side, walk + setback * rng.uniform(0.3, 0.7))
-                        r = min(rng.uniform(0.4, 1.0), setback / 2)
-                        self.add(ELLIPSOID, bu - r, bu + r, bv - r, bv + r, self.kerb_h - 0.2, self.kerb_h + rng.uniform(0.6, 1.4), rng.uniform(0.3, 0.5), free=True)
-                u = u1 + (rng.uniform(2.0, 12.0) if rng.random() < 0.4 else 0.0)
+            self._sidewalk(side)
+            self._buildings(side)
+            rng = self.rng
             u = self.U_MIN + rng.uniform(0.0, 15.0)
             while u < self.U_MAX:  # poles near the kerb
                 if not self.in_cross(u, 1.0):
-                    pv, r = self.side_v(side, rng.uniform(0.4, 0.8)), rng.uniform(0.06, 0.12)
-                    self.add(CYLINDER_Z, u - r, u + r, pv - r, pv + r, self.kerb_h - 0.2, rng.uniform(4.0, 9.0), rng.uniform(0.4, 0.7), free=True)
+                    v, r, top = self.side_v(side, rng.uniform(0.4, 0.8)), rng.uniform(0.06, 0.12), rng.uniform(4.0, 9.0)
+                    self.round_part(CYLINDER_Z, u, v, r, self.kerb_h - 0.2, top, rng.uniform(0.4, 0.7))
                 u += rng.uniform(15.0, 35.0)
             if rng.random() < 0.6:  # a row of trees
                 u = self.U_MIN + rng.uniform(0.0, 8.0)
                 while u < self.U_MAX:
                     if not self.in_cross(u, 1.5):
-                        self._tree(u, self.side_v(side, rng.uniform(0.8, min(1.5, walk - 0.3))))
+                        self._tree(u, self.side_v(side, rng.uniform(0.8, min(1.5, self.sidewalk[side] - 0.3))))
                     u += rng.uniform(6.0, 15.0)
+
+    def _sidewalk(self, side: int) -> None:
+        """Raised sidewalk pieces (room for front gardens behind) and the kerbstones along them."""
+        kerb, grey = self.side_v(side, 0.0), self.rng.uniform(0.2, 0.4)
+        v0, v1 = sorted((kerb, self.side_v(side, self.sidewalk[side] + 3.0)))
+        k0, k1 = sorted((kerb, self.side_v(side, 0.15)))
+        for u0, u1 in self.segments(5.0):
+            self.add(BOX, u0, u1, v0, v1, -0.3, self.kerb_h, grey)
+            self.add(BOX, u0, u1, k0, k1, -0.3, self.kerb_h + 0.01, grey + 0.1)
+
+    def _buildings(self, side: int) -> None:
+        """Blocks along the sidewalk, with gaps and a clearing at the cross street; bushes in front gardens."""
+        rng, walk = self.rng, self.sidewalk[side]
+        u = self.U_MIN + rng.uniform(0.0, 8.0)
+        while u < self.U_MAX:
+            u0, u1 = u, min(u + rng.uniform(6.0, 30.0), self.U_MAX)
+            if self.cross is not None:
+                c, w = self.cross
+                if u1 > c - w / 2 - 2.0 and u0 < c + w / 2 + 2.0:
+                    u1 = c - w / 2 - 2.0
+                    if u1 - u0 < 3.0:
+                        u = c + w / 2 + 2.0
+                        continue
+            if rng.random() < 0.85:
+                setback = rng.uniform(0.0, 3.0) if rng.random() < 0.4 else 0.0
+                depth, height = rng.uniform(8.0, 15.0), rng.uniform(3.0, 18.0)
+                v0, v1 = sorted((self.side_v(side, walk + setback), self.side_v(side, walk + setback + depth)))
+                self.add(BOX, u0, u1, v0, v1, -0.5, height, rng.uniform(0.15, 0.5), keep_out=True)
+                for _ in range(int(rng.integers(0, 3)) if setback > 1.0 else 0):
+                    bu = rng.uniform(u0 + 1, max(u0 + 1.1, u1 - 1))
+                    bv = self.side_v(side, walk + setback * rng.uniform(0.3, 0.7))
+                    top = self.kerb_h + rng.uniform(0.6, 1.4)
+                    r = min(rng.uniform(0.4, 1.0), setback / 2)
+                    self.round_part(ELLIPSOID, bu, bv, r, self.kerb_h - 0.2, top, rng.uniform(0.3, 0.5))
+            u = u1 + (rng.uniform(2.0, 12.0) if rng.random() < 0.4 else 0.0)
 
     def _tree(self, u: float, v: float) -> None:
         rng = self.rng
         r, trunk = rng.uniform(0.1, 0.22), rng.uniform(2.8, 4.0)
         bark, leaves = rng.uniform(0.2, 0.4), rng.uniform(0.3, 0.6)
-        self.add(CYLINDER_Z, u - r, u + r, v - r, v + r, self.kerb_h - 0.2, trunk + 0.5, bark, free=True)
+        self.round_part(CYLINDER_Z, u, v, r, self.kerb_h - 0.2, trunk + 0.5, bark)
         for _ in range(int(rng.integers(1, 4))):  # a blobby crown, clear of objects (bottom above 2.4 m)
             cu, cv = u + rng.uniform(-0.8, 0.8), v + rng.uniform(-0.8, 0.8)
             rx, ry, rz = rng.uniform(1.2, 2.5), rng.uniform(1.2, 2.5), rng.uniform(0.9, 1.8)
@@ -396,7 +409,8 @@ class _Street:
                 u = self.cross[0] + rng.normal(0.0, 3.0) if self.cross is not None else rng.uniform(0.0, 50.0)
                 v = rng.uniform(self.right + 0.5, self.left - 0.5)
             for _ in range(1 if rng.random() < 0.7 else int(rng.integers(2, 4))):
-                self.place(PEDESTRIAN, u + rng.normal(0.0, 0.6), v + rng.normal(0.0, 0.4), rng.uniform(-math.pi, math.pi), 0.1)
+                yaw = rng.uniform(-math.pi, math.pi)
+                self.place(PEDESTRIAN, u + rng.normal(0.0, 0.6), v + rng.normal(0.0, 0.4), yaw, margin=0.1)
 
     def layout(self) -> StreetLayout:
         edges = self.lane_v0 + np.arange(1, self.lanes) * self.lane_w
@@ -407,7 +421,6 @@ class _Street:
             slope=self.slope,
             road_yaw=self.yaw,
             lane_lines=(*edges, self.lane_v0 + 0.2, self.lane_v0 + self.lanes * self.lane_w - 0.2),
-            road_edges=(self.right, self.left),
         )
 
 
@@ -516,7 +529,8 @@ class _Sensor:
             self.az0 = -half
         az = self.az0 + np.arange(self.num_az) * self.step
         e = self.elevations[:, None]
-        self.dirs = np.stack(np.broadcast_arrays(np.cos(e) * np.cos(az), np.cos(e) * np.sin(az), np.sin(e)), -1).reshape(-1, 3)
+        dirs = np.broadcast_arrays(np.cos(e) * np.cos(az), np.cos(e) * np.sin(az), np.sin(e))
+        self.dirs = np.stack(dirs, -1).reshape(-1, 3)  # [rings * num_az, 3], ray = ring * num_az + azimuth
         self.max_range, self.noise, self.dropout = max_range, noise, dropout
 
     def scan(self, layout: StreetLayout, rng: np.random.Generator) -> Scan:
@@ -543,17 +557,18 @@ class _Sensor:
         visible = np.bincount(first_owner[(first_owner >= 0) & (best < self.max_range)], minlength=num_objects)
         blocked = 1.0 - visible[:num_objects] / np.maximum(covered[:num_objects], 1)
 
-        keep = (best < self.max_range) & (first > -2) & (rng.random(len(dirs)) >= self.dropout)
+        keep = (best < self.max_range) & (rng.random(len(dirs)) >= self.dropout)
         rays = np.flatnonzero(keep)
         r = best[rays] + rng.normal(0.0, self.noise, len(rays))
         points = dirs[rays] * r[:, None]
         owner = first_owner[rays]
-        reflect = np.where(first[rays] >= 0, parts[np.maximum(first[rays], 0), 8], self._ground_reflectance(layout, points, rng))
+        on_part = first[rays] >= 0
+        reflect = np.where(on_part, parts[np.maximum(first[rays], 0), 8], self._ground_reflectance(layout, points))
         intensity = np.clip(reflect * rng.uniform(0.75, 1.25, len(rays)), 0.0, 1.0)
         return Scan(points, owner, intensity, blocked)
 
     @staticmethod
-    def _ground_reflectance(layout: StreetLayout, points: np.ndarray, rng) -> np.ndarray:
+    def _ground_reflectance(layout: StreetLayout, points: np.ndarray) -> np.ndarray:
         """Asphalt, with dashed lane lines and solid edge lines painted bright."""
         c, s = math.cos(layout.road_yaw), math.sin(layout.road_yaw)
         u, v = c * points[:, 0] + s * points[:, 1], c * points[:, 1] - s * points[:, 0]
@@ -649,7 +664,7 @@ class ProceduralStreet(Dataset):
         fov_deg: float | None = 45.0,
         azimuth_resolution_deg: float = 0.25,
         noise: float = 0.02,
-        dropout: float = 0.08,
+        dropout: float = 0.1,
         max_range: float = 80.0,
         min_object_points: int = 5,
     ):
@@ -658,7 +673,9 @@ class ProceduralStreet(Dataset):
         if fov_deg is not None and not 0 < fov_deg <= 180:
             raise ValueError(f"ProceduralStreet: fov_deg must be in (0, 180] or None, got {fov_deg}")
         if not 0.01 <= azimuth_resolution_deg <= 5:
-            raise ValueError(f"ProceduralStreet: azimuth_resolution_deg must be in [0.01, 5], got {azimuth_resolution_deg}")
+            raise ValueError(
+                f"ProceduralStreet: azimuth_resolution_deg must be in [0.01, 5], got {azimuth_resolution_deg}"
+            )
         numbers = {"num_scenes": num_scenes, "noise": noise, "min_object_points": min_object_points}
         if any(not np.isfinite(x) or x < 0 for x in numbers.values()) or not 0 <= dropout < 1 or not max_range > 0:
             raise ValueError(
@@ -723,7 +740,8 @@ class ProceduralStreet(Dataset):
         d = points[fg] - b[:, :3]
         local = np.stack([c * d[:, 0] + s * d[:, 1], c * d[:, 1] - s * d[:, 0], d[:, 2]], 1)
         local = np.clip(local, -b[:, 3:6] / 2 + 1e-4, b[:, 3:6] / 2 - 1e-4)
-        points[fg] = b[:, :3] + np.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1], local[:, 2]], 1)
+        back = np.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1], local[:, 2]], 1)
+        points[fg] = b[:, :3] + back
         background = np.flatnonzero(~fg)  # objects occupy their boxes: no background inside them
         drop = background[_inside_any(points[background], boxes)]
         keep = np.ones(len(points), dtype=bool)

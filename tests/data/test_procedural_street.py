@@ -157,7 +157,7 @@ def test_difficulty_attributes_are_in_range_and_consistent(data, scenes):
         assert o.types == [KITTI_CLASSES[k] for k in s["gt", "labels"].tolist()]
         assert ((o.truncated >= 0) & (o.truncated <= 1)).all() and set(o.occluded.tolist()) <= {0, 1, 2}
         assert (o.bbox2d[:, 0] <= o.bbox2d[:, 2]).all() and (o.bbox2d[:, 1] <= o.bbox2d[:, 3]).all()
-        assert (o.bbox2d >= 0).all() and (o.bbox2d[:, 2] < IMAGE_SHAPE[1]).all() and (o.bbox2d[:, 3] < IMAGE_SHAPE[0]).all()
+        assert (o.bbox2d >= 0).all() and (o.bbox2d[:, 2:] < [IMAGE_SHAPE[1], IMAGE_SHAPE[0]]).all()
         np.testing.assert_array_equal(a.difficulty, difficulty(o))
         back = camera_to_lidar_boxes(o.location, o.dims_hwl, o.rotation_y, data.calib(i))
         np.testing.assert_allclose(back[:, :6], a.lidar_boxes[:, :6], atol=1e-6)
