@@ -18,6 +18,7 @@ import torch
 
 from eon.config import ConfigError, apply_overrides, from_dict, load_yaml, to_dict
 from eon.detectors.config import DetectorConfig, LossConfig
+from eon.detectors.pointrcnn import POINTRCNN_DETECTORS, PointRCNNConfig, PointRCNNLossConfig
 from eon.telemetry.config import TelemetryConfig
 from eon.train.trainer import TrainConfig
 
@@ -40,6 +41,25 @@ class ProceduralDataConfig:
     def __post_init__(self):
         if self.num_train_scenes < 1 or self.num_val_scenes < 1:
             raise ValueError("num_train_scenes and num_val_scenes must be >= 1")
+
+
+@dataclass
+class StreetDataConfig:
+    """Arguments of `eon.data.procedural_street.ProceduralStreet` (besides split and transform)."""
+
+    num_train_scenes: int = 2000
+    num_val_scenes: int = 200
+    seed: int = 0
+    fov_deg: float | None = 45.0
+    noise: float = 0.02
+    dropout: float = 0.05
+
+    def __post_init__(self):
+        if self.num_train_scenes < 1 or self.num_val_scenes < 1:
+            raise ValueError("num_train_scenes and num_val_scenes must be >= 1")
+
+
+OUTDOOR_DATASETS = ("procedural_street", "kitti")
 
 
 @dataclass
@@ -68,28 +88,31 @@ class DataConfig:
     eval_splits: procedural ``val`` and/or ``unusual`` (orientations unusual for the layout).
     """
 
-    dataset: Literal["procedural", "scannet_scan2cad", "sunrgbd", "scannet18"] = "procedural"
+    dataset: Literal["procedural", "scannet_scan2cad", "sunrgbd", "scannet18", "procedural_street", "kitti"] = "procedural"
     root: str | None = None
     num_points: int = 40000
     max_objects: int = 64
     use_color: bool = False
     procedural: ProceduralDataConfig = field(default_factory=ProceduralDataConfig)
+    street: StreetDataConfig = field(default_factory=StreetDataConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     eval_splits: tuple[str, ...] = ("val",)
 
     def __post_init__(self):
         if self.num_points < 1 or self.max_objects < 1:
             raise ValueError("num_points and max_objects must be >= 1")
-        if self.dataset != "procedural" and not self.root:
+        if self.dataset not in ("procedural", "procedural_street") and not self.root:
             raise ValueError(f"dataset {self.dataset!r} needs data.root (the dataset folder or file)")
-        allowed = ("val", "unusual") if self.dataset == "procedural" else ("train", "val", "test")
+        allowed = {"procedural": ("val", "unusual"), "procedural_street": ("val",)}.get(self.dataset, ("train", "val", "test"))
         for split in self.eval_splits:
             if split not in allowed:
                 raise ValueError(f"eval split {split!r} is not one of {allowed} for dataset {self.dataset!r}")
 
     @property
     def feature_channels(self) -> int:
-        """Input feature width after the transforms: height (+ RGB when use_color)."""
+        """Input feature width after the transforms: height (+ RGB when use_color); outdoor: intensity."""
+        if self.dataset in OUTDOOR_DATASETS:
+            return 1
         return 1 + (3 if self.use_color else 0)
 
 
@@ -138,7 +161,7 @@ def load_experiment(name_or_path: str | Path, overrides: list[str] = ()) -> Expe
     """Load, merge onto its ``base`` (if any), apply overrides, validate."""
     path = resolve_config_path(name_or_path)
     data = apply_overrides(load_config_tree(path), list(overrides))
-    return from_dict(ExperimentConfig, data, source=str(path))
+    return from_dict(experiment_class(data), data, source=str(path))
 
 
 def load_config_tree(path: Path, seen: tuple = ()) -> dict:
@@ -164,8 +187,24 @@ def _merge(base: dict, update: dict) -> dict:
     return out
 
 
+@dataclass
+class PointRCNNExperimentConfig(ExperimentConfig):
+    """An experiment whose model is PointRCNN / EON-PointRCNN (picked by ``model.detector``)."""
+
+    model: PointRCNNConfig = field(default_factory=PointRCNNConfig)
+    loss: PointRCNNLossConfig = field(default_factory=PointRCNNLossConfig)
+
+
+def experiment_class(data: dict) -> type:
+    """The experiment dataclass for a raw config mapping: ``model.detector`` picks the model family."""
+    model = data.get("model")
+    if isinstance(model, dict) and model.get("detector") in POINTRCNN_DETECTORS:
+        return PointRCNNExperimentConfig
+    return ExperimentConfig
+
+
 def experiment_from_dict(data: dict, source: str = "<config>") -> ExperimentConfig:
-    return from_dict(ExperimentConfig, data, source=source)
+    return from_dict(experiment_class(data), data, source=source)
 
 
 def shipped_configs() -> list[Path]:
@@ -177,6 +216,10 @@ def shipped_configs() -> list[Path]:
 
 
 def class_names(data: DataConfig) -> tuple[str, ...]:
+    if data.dataset in OUTDOOR_DATASETS:
+        from eon.data.kitti import KITTI_CLASSES
+
+        return KITTI_CLASSES
     if data.dataset in ("procedural", "scannet_scan2cad"):
         from eon.data.classes import SCAN2CAD_CLASSES
 
@@ -200,6 +243,12 @@ def scene_transform(data: DataConfig, train: bool):
     from eon.data import transforms as T
 
     steps = [T.ResamplePoints(data.num_points)]
+    if data.dataset in OUTDOOR_DATASETS:  # keep the intensity feature, no height feature
+        if train and data.augment.rotate_degrees > 0:
+            steps.append(T.RandomYawRotation(math.radians(data.augment.rotate_degrees)))
+        if train and data.augment.scale is not None:
+            steps.append(T.RandomScale(*data.augment.scale))
+        return T.Compose(steps)
     if train:
         aug = data.augment
         if aug.object_rotation_degrees > 0:
@@ -231,6 +280,19 @@ def build_dataset(data: DataConfig, split: str, train: bool):
             density=p.density,
         )
         return _Transformed(_Cached(scenes) if p.cache else scenes, transform)
+    if data.dataset == "procedural_street":
+        from eon.data.procedural_street import ProceduralStreet
+
+        p = data.street
+        num = p.num_train_scenes if split == "train" else p.num_val_scenes
+        return ProceduralStreet(split, num, seed=p.seed, fov_deg=p.fov_deg, noise=p.noise, dropout=p.dropout,
+                                transform=transform)
+    if data.dataset == "kitti":
+        from eon.data.kitti import KittiDataset
+
+        frames_file = Path(data.root) / "ImageSets" / f"{split}.txt"
+        frames = frames_file.read_text().split() if frames_file.is_file() else None
+        return _Transformed(KittiDataset(data.root, "training", frames=frames, fov_crop=True), transform)
     if data.dataset == "scannet_scan2cad":
         from eon.data.scan2cad import ScanNetScan2CAD
 
@@ -278,6 +340,8 @@ def mean_sizes(data: DataConfig) -> torch.Tensor:
         from eon.data.classes import PROCEDURAL_MEAN_SIZES
 
         return PROCEDURAL_MEAN_SIZES.clone()
+    if data.dataset in OUTDOOR_DATASETS:  # OpenPCDet's KITTI anchors: Car, Pedestrian, Cyclist (l, w, h)
+        return torch.tensor([[3.9, 1.6, 1.56], [0.8, 0.6, 1.73], [1.76, 0.6, 1.73]])
     if data.dataset == "scannet_scan2cad":
         from eon.data.prepare import default_splits_dir
         from eon.data.scan2cad import scan2cad_mean_sizes
@@ -300,12 +364,16 @@ def estimate_mean_sizes(dataset, num_classes: int, max_scenes: int = 500) -> tor
 def build_model(config: ExperimentConfig):
     """(detector graph, loss module) for the experiment."""
     from eon.detectors import build_detector, build_loss
+    from eon.detectors.pointrcnn import build_pointrcnn, build_pointrcnn_loss
 
     names = class_names(config.data)
     if config.model.num_classes != len(names):
         raise ConfigError(
             f"model.num_classes={config.model.num_classes} but dataset {config.data.dataset!r} has {len(names)} classes"
         )
+    if isinstance(config.model, PointRCNNConfig):
+        detector = build_pointrcnn(config.model, mean_sizes(config.data))
+        return detector, build_pointrcnn_loss(config.model, config.loss, detector)
     detector = build_detector(config.model, mean_sizes(config.data))
     return detector, build_loss(config.model, config.loss, detector)
 

@@ -1,0 +1,82 @@
+"""Config files: validation errors name the key and the file; overrides; base inheritance."""
+
+import subprocess
+import sys
+
+import pytest
+
+from eon.config import ConfigError
+from eon.experiment import load_experiment, shipped_configs
+from eon.pipeline import load_detector
+
+
+@pytest.mark.parametrize("path", shipped_configs(), ids=lambda p: p.stem)
+def test_every_shipped_config_loads(path):
+    config = load_experiment(path)
+    assert config.name == path.stem
+
+
+def test_unknown_key_names_key_file_and_suggestion(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("base: procedural_eon_votenet\nmodel:\n  num_rotation: 4\n")
+    with pytest.raises(ConfigError) as err:
+        load_experiment(bad)
+    message = str(err.value)
+    assert str(bad) in message and "'model.num_rotation'" in message and "model.num_rotations" in message
+
+
+def test_wrong_type_and_bad_value(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("base: procedural_eon_votenet\ntrain:\n  epochs: many\n")
+    with pytest.raises(ConfigError, match=r"'train.epochs' must be int"):
+        load_experiment(bad)
+    with pytest.raises(ConfigError, match="model.detector.*one of"):
+        load_experiment("procedural_eon_votenet", ["model.detector=votenett"])
+    with pytest.raises(ConfigError, match="plain backbone"):
+        load_experiment("procedural_eon_votenet", ["model.detector=votenet"])
+    with pytest.raises(ConfigError, match="input_features"):
+        load_experiment("procedural_eon_votenet", ["model.input_features=4"])
+
+
+def test_overrides_and_base_merge():
+    config = load_experiment("procedural_votenet", ["train.epochs=3", "model.kpconv.fp_channels=16"])
+    assert config.train.epochs == 3
+    assert config.model.detector == "votenet" and config.model.num_rotations == 1
+    assert config.model.kpconv.fp_channels == 16
+    assert config.data.num_points == load_experiment("procedural_eon_votenet").data.num_points
+    with pytest.raises(ConfigError, match="key=value"):
+        load_experiment("procedural_votenet", ["train.epochs"])
+
+
+def test_missing_config_and_base_loop(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load_experiment(tmp_path / "nope.yaml")
+    loop = tmp_path / "a.yaml"
+    loop.write_text("base: a.yaml\n")
+    with pytest.raises(ConfigError, match="loops"):
+        load_experiment(loop)
+
+
+def test_checkpoint_config_mismatch_is_one_clear_error(tmp_path):
+    import torch
+
+    from eon.train.checkpoint import FORMAT, CheckpointError, save_checkpoint
+    from tests.detectors.tiny import TINY_OVERRIDES
+
+    eon = load_experiment("procedural_eon_votenet", TINY_OVERRIDES)
+    detector = load_detector(eon, None)
+    path = save_checkpoint(tmp_path / "eon.pt", {"format": FORMAT, "step": 0, "epoch": 0, "batch_in_epoch": 0,
+                                                  "model": detector.state_dict(), "optimizer": {}})
+    plain = load_experiment("procedural_votenet", TINY_OVERRIDES)
+    with pytest.raises(CheckpointError, match="does not match config 'procedural_votenet'"):
+        load_detector(plain, path)
+    assert torch.load(path, weights_only=True)["step"] == 0
+
+
+def test_cli_reports_bad_config_in_one_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("base: procedural_eon_votenet\ndata: {num_pointz: 3}\n")
+    result = subprocess.run([sys.executable, "-m", "eon.cli", "verify", str(bad)], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "data.num_pointz" in lines[0] and str(bad) in lines[0]
