@@ -49,9 +49,7 @@ def cmd_train(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from eon.eval.indoor import format_table
-    from eon.experiment import class_names
-    from eon.pipeline import evaluate, eval_datasets, load_detector, write_json
+    from eon.pipeline import evaluate, eval_datasets, format_results, load_detector, write_json
 
     config = _experiment(args)
     detector = load_detector(config, args.checkpoint, device=args.device)
@@ -59,7 +57,7 @@ def cmd_eval(args) -> int:
     for split, dataset in eval_datasets(config).items():
         results[split] = evaluate(detector, dataset, config, max_scenes=args.max_scenes)
         print(f"{config.name} on {config.data.dataset}/{split} ({len(dataset)} scenes)")
-        print(format_table(results[split], class_names(config.data), config.model.detector))
+        print(format_results(results[split], config))
     if args.out:
         write_json(args.out, results)
         print(f"wrote {args.out}")
@@ -68,13 +66,13 @@ def cmd_eval(args) -> int:
 
 def cmd_verify(args) -> int:
     from eon.pipeline import load_detector
-    from eon.verify import probe_batch, verify
+    from eon.verify import probe_batch, probe_label, verify
 
     config = _experiment(args)
     detector = load_detector(config, args.checkpoint)
     n = args.rotations or (config.model.num_rotations if config.model.num_rotations > 1 else 4)
     batch = probe_batch(config, args.scenes)
-    report = verify(detector, batch, n, tolerance=args.tolerance)
+    report = verify(detector, batch, n, tolerance=args.tolerance, label=probe_label(config))
     print(report.format(f"{config.name} ({config.model.detector}, {config.model.backbone} backbone)"))
     return 0 if report.passed else 1
 
@@ -211,6 +209,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["monitor"]:
+        # argparse's REMAINDER does not take options first (`eon monitor --listen EP`): hand over
+        return cmd_monitor(argparse.Namespace(monitor_args=argv[1:]))
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     # key=value overrides may come after options (`eon train CFG --out D train.epochs=2`)

@@ -178,6 +178,21 @@ def _check_eval_tree(values: Any, source: str) -> dict:
     return out
 
 
+def flatten_eval(results: Mapping[str, Any], prefix: str = "") -> dict:
+    """Join deeper nesting into ``/`` names, down to the one level eval messages allow:
+    ``{"val": {"mAP@0.25": 0.4, "AP@0.25": {"chair": 0.6}}}`` (the trainer's per-split results)
+    -> ``{"val/mAP@0.25": 0.4, "val/AP@0.25": {"chair": 0.6}}``."""
+    if not isinstance(results, Mapping):
+        raise ValueError(f"eval results must be a dict, got {type(results).__name__}")
+    out = {}
+    for name, value in results.items():
+        if isinstance(value, Mapping) and any(isinstance(v, Mapping) for v in value.values()):
+            out.update(flatten_eval(value, f"{prefix}{name}/"))
+        else:
+            out[f"{prefix}{name}"] = value
+    return out
+
+
 def eval_message(step: int, results: Mapping[str, Any]) -> dict:
     """Validated eval message: ``{"step", "results": {name: float | {class: float}}}``."""
     return {"step": check_int(step, "step", "eval"), "results": _check_eval_tree(results, "eval")}

@@ -187,10 +187,11 @@ class Telemetry:
         self._guard("metrics", fn)
 
     def publish_eval(self, step: int, results: Mapping[str, Any]) -> None:
-        """Publish evaluation results: ``{name: float}`` or ``{name: {class: float}}``."""
+        """Publish evaluation results: ``{name: float}`` or ``{name: {class: float}}``; deeper
+        nesting (``{split: {name: ...}}``) is flattened to ``split/name`` names."""
 
         def fn():
-            msg = payload.eval_message(step, results)
+            msg = payload.eval_message(step, payload.flatten_eval(results))
             self._submit("eval", lambda: payload.encode_json(msg))
 
         self._guard("eval", fn)

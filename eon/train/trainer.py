@@ -200,12 +200,14 @@ class Trainer:
     dict`` of numbers (or one level of nested dicts), run on rank 0 under ``torch.no_grad`` with
     the model in eval mode every ``eval_every_epochs`` epochs and after the last one.
     ``resolved_config`` (a plain dict) is written to ``run_dir/config.yaml``.
+    ``on_step(trainer, step)``, if given, is called on every rank after each optimizer step (e.g.
+    to publish a probe scene); an exception in it warns once and training goes on.
     """
 
     def __init__(self, model: nn.Module, loss_module: nn.Module, train_dataset, collate_fn: Callable,
                  config: TrainConfig, run_dir: str | os.PathLike, telemetry=None,
                  eval_fn: Callable | None = None, eval_every_epochs: int = 0,
-                 resolved_config: dict | None = None):
+                 resolved_config: dict | None = None, on_step: Callable[[Trainer, int], None] | None = None):
         if not isinstance(config, TrainConfig):
             raise ValueError(f"config must be a TrainConfig, got {type(config).__name__}")
         if len(train_dataset) == 0:
@@ -218,6 +220,7 @@ class Trainer:
         self.dataset, self.collate_fn = train_dataset, collate_fn
         self.telemetry, self.eval_fn, self.eval_every_epochs = telemetry, eval_fn, eval_every_epochs
         self.resolved_config = resolved_config if resolved_config is not None else {"train": config.to_dict()}
+        self.on_step = on_step
 
         device = resolve_device(config.device)
         self.dist = setup_distributed(device.type)
@@ -325,6 +328,8 @@ class Trainer:
                 elapsed = time.perf_counter() - tick
                 self._log(losses, scenes * self.dist.world_size / max(elapsed, 1e-9), batches_per_epoch)
                 tick, scenes = time.perf_counter(), 0
+            if self.on_step is not None:
+                self._call_on_step()
             stop = self._stop_signal is not None or (max_steps is not None and self.step >= max_steps)
             stop = any_rank(stop, self.dist, self.device)
             if stop or (cfg.checkpoint_every and self.step % cfg.checkpoint_every == 0):
@@ -370,7 +375,7 @@ class Trainer:
         metrics.update(scenes_per_s=scenes_per_s, memory_mb=_memory_mb(self.device))
         # each rank publishes its own losses; the file holds the mean over ranks
         self._publish("publish_metrics", self.step, self.epoch,
-                      {**metrics, **{f"loss/{k}": v.float().mean().item() for k, v in local.items()}, "rank": self.dist.rank})
+                      {**metrics, **{f"loss/{k}": v.float().mean().item() for k, v in local.items()}})
         if not self.dist.is_main:
             return
         with open(self.run_dir / "metrics.jsonl", "a") as f:
@@ -392,6 +397,15 @@ class Trainer:
                 self._telemetry_failed.add(method)
                 warnings.warn(f"telemetry {method} failed ({type(exc).__name__}: {exc}); training goes on",
                               stacklevel=2)
+
+    def _call_on_step(self) -> None:
+        """Run the ``on_step`` hook; it must never break training (a failure warns once)."""
+        try:
+            self.on_step(self, self.step)
+        except Exception as exc:
+            if "on_step" not in self._telemetry_failed:
+                self._telemetry_failed.add("on_step")
+                warnings.warn(f"on_step hook failed ({type(exc).__name__}: {exc}); training goes on", stacklevel=2)
 
     def _evaluate(self, epoch: int) -> None:
         """Rank 0 runs eval_fn; the other ranks wait."""

@@ -7,9 +7,14 @@ test of the seeding, and with batch norm so that the BN momentum schedule matter
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict
-from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
-from torch import nn
+
+# one thread, as in the pytest process (tests/conftest.py): the SIGTERM test compares this
+# subprocess's run with one made in-process, bitwise, and thread count changes float reductions
+torch.set_num_threads(1)
+
+from tensordict import TensorDict  # noqa: E402
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential  # noqa: E402
+from torch import nn  # noqa: E402
 
 POINTS, FEATURES, MAX_OBJECTS = 32, 1, 3
 
