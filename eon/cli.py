@@ -73,7 +73,8 @@ def cmd_verify(args) -> int:
     n = args.rotations or (config.model.num_rotations if config.model.num_rotations > 1 else 4)
     batch = probe_batch(config, args.scenes)
     report = verify(detector, batch, n, tolerance=args.tolerance, label=probe_label(config))
-    print(report.format(f"{config.name} ({config.model.detector}, {config.model.backbone} backbone)"))
+    backbone = getattr(config.model, "backbone", "pointnet2")  # PointRCNN configs: always PointNet++
+    print(report.format(f"{config.name} ({config.model.detector}, {backbone} backbone)"))
     return 0 if report.passed else 1
 
 
@@ -81,7 +82,8 @@ def cmd_predict(args) -> int:
     from eon.predict import predict_file
 
     predict_file(args.checkpoint, args.input, out=args.out, config=args.config, rrd=args.rrd, ply=args.ply,
-                 overrides=args.overrides, score_threshold=args.score_threshold, num_features=args.features)
+                 overrides=args.overrides, score_threshold=args.score_threshold, num_features=args.features,
+                 calib=args.calib, label_2=args.label_2)
     return 0
 
 
@@ -170,7 +172,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ply", default=None, help="also write a PLY of the box wireframes")
     p.add_argument("--score-threshold", type=float, default=0.3)
     p.add_argument("--features", type=int, default=None,
-                   help="feature columns after x,y,z in a .bin file (default: 3 for a colour model, else 0)")
+                   help="feature columns after x,y,z in a .bin file (default: 3 for a colour model, 1 outdoors, else 0)")
+    p.add_argument("--calib", default=None,
+                   help="outdoor: the frame's KITTI calib file (crops the scan to the camera's view)")
+    p.add_argument("--label-2", dest="label_2", default=None,
+                   help="outdoor: also write <input stem>.txt in KITTI label_2 format into this folder")
     p.add_argument("overrides", nargs="*", help="key=value config overrides")
     p.set_defaults(func=cmd_predict)
 

@@ -244,6 +244,8 @@ def scene_transform(data: DataConfig, train: bool):
 
     steps = [T.ResamplePoints(data.num_points)]
     if data.dataset in OUTDOOR_DATASETS:  # keep the intensity feature, no height feature
+        if train and data.augment.flip:  # lidar x is forward: mirror left/right (y -> -y)
+            steps.append(T.RandomFlip(axis="y"))
         if train and data.augment.rotate_degrees > 0:
             steps.append(T.RandomYawRotation(math.radians(data.augment.rotate_degrees)))
         if train and data.augment.scale is not None:

@@ -1,7 +1,7 @@
 """`eon verify`: the equivariance contract checked on a real model and real scenes.
 
-Scene level (exact): run a batch of procedural scenes and the same scenes rotated by every element
-g_m of C_N. For an equivariant detector the seed features of the rotated scene are the original
+Scene level (exact): run a batch of procedural scenes (rooms indoors, streets outdoors) and the
+same scenes rotated by every element g_m of C_N. For an equivariant detector the seed features of the rotated scene are the original
 ones rolled by m along the group axis, and every proposal box is the original box rotated by g_m
 (centre rotated, yaw + 2*pi*m/N, same size, same scores). The report gives the worst deviation of
 each quantity; `passed` when all are within ``tolerance``. Plain VoteNet fails this by a wide
@@ -146,39 +146,53 @@ def object_size_change(detector, scene: TensorDict, instance_id: int, angles_deg
     return sum(changes) / len(changes)
 
 
-def pick_probe_object(scene: TensorDict) -> int:
-    """The object of scene 0 with the most points among classes without rotational symmetry."""
+def pick_probe_object(scene: TensorDict, label: int | None = None) -> int:
+    """The object of scene 0 with the most points among classes without rotational symmetry
+    (and of class ``label`` when given)."""
     single = scene[0]
     valid = single["gt", "mask"] & (single["gt", "symmetry"] == 0)
+    if label is not None:
+        valid = valid & (single["gt", "labels"] == label)
     counts = torch.bincount(single["instance"][single["instance"] >= 0], minlength=valid.shape[0])[: valid.shape[0]]
     counts = torch.where(valid, counts, torch.full_like(counts, -1))
     if int(counts.max()) <= 0:
-        raise ValueError("the probe scene has no object without rotational symmetry")
+        which = "without rotational symmetry" if label is None else f"of class {label} without rotational symmetry"
+        raise ValueError(f"the probe scene has no object {which}")
     return int(counts.argmax())
 
 
+def probe_label(config) -> int | None:
+    """The class of the object-level probe: Car for outdoor configs, any class indoors."""
+    from eon.experiment import OUTDOOR_DATASETS, class_names
+
+    return class_names(config.data).index("Car") if config.data.dataset in OUTDOOR_DATASETS else None
+
+
 def probe_batch(config, num_scenes: int = 2) -> TensorDict:
-    """Procedural validation scenes prepared as the experiment's model expects them (resampled to
-    ``data.num_points``, height feature, no augmentation), collated into one batch."""
+    """Validation scenes prepared as the experiment's model expects them (resampled to
+    ``data.num_points``, no augmentation), collated into one batch: procedural rooms (height
+    feature) for indoor configs, procedural streets (intensity feature) for outdoor ones."""
     from dataclasses import replace
 
     from eon.data.collate import collate_scenes
-    from eon.experiment import build_dataset
+    from eon.experiment import OUTDOOR_DATASETS, build_dataset
     from eon.train.trainer import SeededScenes
 
-    data = replace(config.data, dataset="procedural", root=None, use_color=False)
-    dataset = SeededScenes(build_dataset(data, "val", train=False), config.train.seed, 0)
     if num_scenes < 1:
         raise ValueError(f"need at least one scene to verify, got {num_scenes}")
+    outdoor = config.data.dataset in OUTDOOR_DATASETS
+    data = replace(config.data, dataset="procedural_street" if outdoor else "procedural", root=None, use_color=False)
+    dataset = SeededScenes(build_dataset(data, "val", train=False), config.train.seed, 0)
     return collate_scenes([dataset[i] for i in range(num_scenes)], config.data.max_objects)
 
 
 def verify(detector, batch: TensorDict, num_rotations: int, tolerance: float = 1e-4,
-           angles_deg=OBJECT_ANGLES_DEG) -> EquivarianceReport:
-    """The full report: scene-level deviations over C_N and the object-level size change."""
+           angles_deg=OBJECT_ANGLES_DEG, label: int | None = None) -> EquivarianceReport:
+    """The full report: scene-level deviations over C_N and the object-level size change (of
+    the best-seen object of class ``label``, any class when None; see `probe_label`)."""
     report = scene_equivariance(detector, batch, num_rotations, tolerance)
     probe = batch[:1]
-    report.object_size_change = object_size_change(detector, probe, pick_probe_object(probe), angles_deg)
+    report.object_size_change = object_size_change(detector, probe, pick_probe_object(probe, label), angles_deg)
     report.object_angles_deg = tuple(angles_deg)
     return report
 

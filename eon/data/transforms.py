@@ -113,20 +113,24 @@ class HeightFeature:
 
 
 class RandomFlip:
-    """With probability ``p``, mirror the scene in the YZ plane: x -> -x, box yaw -> pi - yaw."""
+    """With probability ``p``, mirror the scene: ``axis="x"`` (indoor default) in the YZ plane,
+    x -> -x, yaw -> pi - yaw; ``axis="y"`` (lidar, x forward) in the XZ plane, y -> -y, yaw -> -yaw."""
 
-    def __init__(self, p: float = 0.5, seed: int | None = None):
-        self.p = p
+    def __init__(self, p: float = 0.5, seed: int | None = None, axis: str = "x"):
+        if axis not in ("x", "y"):
+            raise ValueError(f"RandomFlip: axis must be 'x' or 'y', got {axis!r}")
+        self.p, self.axis = p, axis
         self.generator = _generator(seed)
 
     def __call__(self, td: TensorDict) -> TensorDict:
         if float(torch.rand((), generator=self.generator)) >= self.p:
             return td
+        column = 0 if self.axis == "x" else 1
         points = td["points"].clone()
-        points[:, 0] = -points[:, 0]
+        points[:, column] = -points[:, column]
         boxes = td["gt", "boxes"].clone()
-        boxes[:, 0] = -boxes[:, 0]
-        boxes[:, 6] = wrap_angle(math.pi - boxes[:, 6])
+        boxes[:, column] = -boxes[:, column]
+        boxes[:, 6] = wrap_angle(math.pi - boxes[:, 6] if self.axis == "x" else -boxes[:, 6])
         return _with(td, points, boxes)
 
 
