@@ -1,4 +1,3 @@
-base: demo_eon_votenet
+base: procedural_votenet
 name: demo_votenet
 description: "`eon demo`: VoteNet (KPConv, plain) at the same budget as demo_eon_votenet"
-model: {detector: votenet, num_rotations: 1}

@@ -2,9 +2,10 @@ name: procedural_eon_votenet
 description: EON-VoteNet (KPConv, C_4) on procedural rooms, CPU-sized (the procedural counterpart of scan2cad_eon_votenet)
 data:
   dataset: procedural
-  num_points: 8000
+  num_points: 4096
   max_objects: 32
-  procedural: {num_train_scenes: 400, num_val_scenes: 50}
+  procedural: {num_train_scenes: 240, num_val_scenes: 40, cache: true}
+  augment: {flip: true, rotate_degrees: 5.0}
   eval_splits: [val, unusual]
 model:
   detector: eon_votenet
@@ -12,15 +13,20 @@ model:
   num_rotations: 4
   num_proposals: 64
   kpconv:
-    npoints: [1024, 512, 256, 128]
-    radii: [0.2, 0.4, 0.8, 1.2]
-    nsamples: [32, 16, 16, 12]
-    channels: [32, 32, 64, 64]
-    fp_channels: 64
+    npoints: [1024, 512, 256, 64]
+    radii: [0.2, 0.4, 0.8, 1.6]
+    nsamples: [16, 16, 16, 12]
+    channels: [16, 32, 32, 64]
+    fp_channels: 32
     num_seeds: 512
+  aggregation_channels: [64, 64, 64]
+  seed_head_channels: [32, 32]
 train:
-  epochs: 20
+  epochs: 6
   batch_size: 8
-  lr_decay_epochs: [12, 16]
-  bn_momentum_step: 5
-  log_every: 10
+  lr: 0.002
+  lr_decay_epochs: [5]
+  bn_momentum_step: 2
+  log_every: 5
+eval:
+  batch_size: 8

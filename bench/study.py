@@ -1,0 +1,243 @@
+"""The paper's claims on the procedural benchmark -> docs/results.md.
+
+Trains every comparison of the paper's tables on procedural rooms under one fixed, stated budget
+(the procedural_* configs: 4096 points, a small KPConv backbone, 240 training rooms, ``--epochs``
+epochs), with the same seeds for both sides, evaluates on the validation rooms and on the
+"unusual" split, and writes tables in the paper's layout with the paper's ScanNetV2/Scan2CAD
+numbers beside ours. Runs are resumable: a finished run (and its evaluation) is reused, so
+re-running the script only trains what is missing; ``--sections`` picks what to run.
+
+    python bench/study.py                       # everything, 3 seeds for the main comparison
+    python bench/study.py --sections main --seeds 0 1 2 --epochs 6
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from eon.data.classes import SCAN2CAD_CLASSES  # noqa: E402
+from eon.experiment import build_model, load_experiment  # noqa: E402
+from eon.pipeline import evaluate, eval_datasets, load_detector, train  # noqa: E402
+
+# The paper's numbers (ScanNetV2 val, Scan2CAD labels), from its tables.
+PAPER_TABLE1 = {  # AP@0.25 per class, paper's column order
+    "VoteNet": dict(trash_bin=27.4, display=22.8, others=11.6, bathtub=40.1, chair=84.1, cabinet=47.5,
+                    bookshelf=45.3, table=72.3, sofa=67.4, bed=85.4, mAP=50.4),
+    "EON-VoteNet": dict(trash_bin=45.3, display=35.8, others=16.4, bathtub=49.1, chair=86.3, cabinet=51.9,
+                        bookshelf=51.0, table=75.0, sofa=68.7, bed=87.2, mAP=56.7),
+    "ION-VoteNet": dict(trash_bin=34.0, display=23.8, others=20.0, bathtub=43.9, chair=71.7, cabinet=47.1,
+                        bookshelf=51.4, table=70.3, sofa=69.9, bed=83.5, mAP=51.5),
+}
+PAPER_COLUMNS = ["trash_bin", "display", "others", "bathtub", "chair", "cabinet", "bookshelf", "table", "sofa", "bed"]
+PAPER_MAP = {  # (mAP@0.25, mAP@0.5)
+    "VoteNet": (50.4, 28.3), "EON-VoteNet": (56.7, 36.5), "PreEON-VoteNet": (54.5, 34.1),
+    "FullEON-VoteNet": (52.7, 26.9), "VoteNet+NOCS": (50.7, 28.5), "Oracle (ori.)": (64.0, 42.9),
+    "Oracle (seg.)": (65.3, 40.6), "Oracle (ori. and seg.)": (69.8, 47.0),
+}
+PAPER_OBJAUG = {"VoteNet": (49.7, 50.4), "EON-VoteNet": (53.6, 56.7)}  # mAP@0.25 (with, without)
+PAPER_SPEED = {"VoteNet": (85.3, "0.96M"), "EON-VoteNet": (92.8, "1.10M")}  # ms on a TitanRTX, params
+
+SECTIONS = ("main", "ion", "suspension", "bins", "objaug", "oracles", "nocs", "speed")
+
+
+def run(config_name: str, seed: int, epochs: int, out: Path) -> dict:
+    """Train (or reuse) one run and return its evaluation on every eval split."""
+    run_dir = out / f"{config_name}_s{seed}"
+    result_file = run_dir / "study_eval.json"
+    if result_file.is_file():
+        return json.loads(result_file.read_text())
+    config = load_experiment(config_name, [f"train.seed={seed}", f"train.epochs={epochs}"])
+    tick = time.perf_counter()
+    print(f"[study] training {config_name} seed {seed} ({epochs} epochs) in {run_dir}", flush=True)
+    summary = train(config, run_dir, resume="auto")
+    seconds = time.perf_counter() - tick
+    detector = load_detector(config, summary["checkpoint"])
+    results = {split: evaluate(detector, ds, config) for split, ds in eval_datasets(config).items()}
+    results["_meta"] = {"steps": summary["step"], "train_seconds": seconds, "seed": seed, "epochs": epochs}
+    result_file.write_text(json.dumps(results, indent=1))
+    return results
+
+
+def pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def mean_std(values) -> str:
+    values = [v for v in values if v is not None]
+    if not values:
+        return "-"
+    if len(values) == 1:
+        return f"{100 * values[0]:.1f}"
+    return f"{100 * statistics.mean(values):.1f} ± {100 * statistics.stdev(values):.1f}"
+
+
+def map_row(name: str, results: list[dict], split: str) -> list[str]:
+    return [name, mean_std([r[split]["mAP@0.25"] for r in results]), mean_std([r[split]["mAP@0.5"] for r in results])]
+
+
+def table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def section_main(args, out) -> str:
+    runs = {m: [run(c, s, args.epochs, out) for s in args.seeds]
+            for m, c in (("VoteNet", "procedural_votenet"), ("EON-VoteNet", "procedural_eon_votenet"))}
+    lines = ["## EON-VoteNet vs VoteNet (paper Table 1)", ""]
+    lines.append(f"Ours: procedural rooms, mean ± std over seeds {list(args.seeds)}; paper: ScanNetV2 val with "
+                 "Scan2CAD labels. AP@0.25 per class (percent).")
+    lines.append("")
+    header = ["Method", *PAPER_COLUMNS, "mAP"]
+    rows = []
+    for split in ("val", "unusual"):
+        for method, results in runs.items():
+            cells = [mean_std([r[split]["AP@0.25"].get(c) for r in results]) for c in PAPER_COLUMNS]
+            rows.append([f"{method} (ours, {split})", *cells, mean_std([r[split]["mAP@0.25"] for r in results])])
+    for method in ("VoteNet", "EON-VoteNet"):
+        rows.append([f"{method} (paper)", *(f"{PAPER_TABLE1[method][c]:.1f}" for c in PAPER_COLUMNS),
+                     f"{PAPER_TABLE1[method]['mAP']:.1f}"])
+    lines += [table(header, rows), ""]
+    rows = []
+    for split in ("val", "unusual"):
+        rows += [map_row(f"{m} (ours, {split})", r, split) for m, r in runs.items()]
+    rows += [[f"{m} (paper)", f"{PAPER_MAP[m][0]:.1f}", f"{PAPER_MAP[m][1]:.1f}"] for m in ("VoteNet", "EON-VoteNet")]
+    lines += [table(["Method", "mAP@0.25", "mAP@0.5"], rows), ""]
+    meta = runs["EON-VoteNet"][0]["_meta"], runs["VoteNet"][0]["_meta"]
+    lines.append(f"Budget per run: {meta[0]['steps']} steps (batch 8); training time EON-VoteNet "
+                 f"{meta[0]['train_seconds']:.0f} s, VoteNet {meta[1]['train_seconds']:.0f} s (seed {args.seeds[0]}).")
+    lines.append("")
+    return "\n".join(lines), runs
+
+
+def section_pairs(title: str, note: str, pairs, args, out, paper=None) -> str:
+    """A table of mAP@0.25/0.5 (val and unusual) for (label, config) pairs, seed = first seed."""
+    seed = args.seeds[0]
+    rows = []
+    for label, config in pairs:
+        r = run(config, seed, args.epochs, out)
+        paper_cells = [f"{paper[label][0]:.1f}", f"{paper[label][1]:.1f}"] if paper and label in paper else ["", ""]
+        rows.append([label, pct(r["val"]["mAP@0.25"]), pct(r["val"]["mAP@0.5"]), pct(r["unusual"]["mAP@0.25"]),
+                     pct(r["unusual"]["mAP@0.5"]), *paper_cells])
+    header = ["Method", "val mAP@0.25", "val mAP@0.5", "unusual mAP@0.25", "unusual mAP@0.5",
+              "paper mAP@0.25", "paper mAP@0.5"]
+    return f"## {title}\n\n{note} Seed {seed}.\n\n{table(header, rows)}\n"
+
+
+def section_speed() -> str:
+    """Inference time at batch 1 with 40k points, both full-size models in the same run, and params."""
+    from eon.data.collate import collate_scenes
+    from eon.train.trainer import SeededScenes
+    from eon.experiment import build_dataset
+
+    rows = []
+    timings = {}
+    for method, name in (("VoteNet", "scan2cad_votenet"), ("EON-VoteNet", "scan2cad_eon_votenet")):
+        config = load_experiment(name, ["data.dataset=procedural", "data.root=null"])
+        torch.manual_seed(0)
+        detector, _ = build_model(config)
+        detector.eval()
+        scene = SeededScenes(build_dataset(config.data, "val", train=False), 0, 0)[0]
+        batch = collate_scenes([scene], config.data.max_objects)
+        with torch.no_grad():
+            detector(batch.clone())  # warm-up
+            times = []
+            for _ in range(3):
+                tick = time.perf_counter()
+                detector(batch.clone())
+                times.append(time.perf_counter() - tick)
+        timings[method] = 1000 * statistics.median(times)
+        params = sum(p.numel() for p in detector.parameters())
+        rows.append([method, f"{timings[method]:.0f}", f"{params / 1e6:.2f}M", f"{PAPER_SPEED[method][0]}",
+                     PAPER_SPEED[method][1]])
+    ratio = timings["EON-VoteNet"] / timings["VoteNet"]
+    header = ["Method", "ours: inference ms (CPU, batch 1, 40k pts)", "ours: #params", "paper: ms (TitanRTX)",
+              "paper: #params"]
+    return (f"## Inference time and parameters (supplement)\n\nFull-size models (KPConv backbone, 256 proposals), "
+            f"{torch.get_num_threads()} CPU thread(s), median of 3 after a warm-up, same process. EON/VoteNet time "
+            f"ratio: {ratio:.2f} (paper: {92.8 / 85.3:.2f}).\n\n{table(header, rows)}\n")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--epochs", type=int, default=6)
+    parser.add_argument("--sections", nargs="+", default=list(SECTIONS), choices=SECTIONS)
+    parser.add_argument("--out", type=Path, default=REPO / "runs" / "study")
+    parser.add_argument("--results", type=Path, default=REPO / "docs" / "results.md")
+    parser.add_argument("--outdoor-steps", type=int, default=0, help="also run the outdoor comparison (bench/study_outdoor.py)")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    parts = [HEADER.format(command=" ".join(["python bench/study.py", *(argv if argv is not None else sys.argv[1:])]),
+                           epochs=args.epochs, seeds=args.seeds)]
+    if "main" in args.sections:
+        text, _ = section_main(args, args.out)
+        parts.append(text)
+    if "ion" in args.sections:
+        parts.append(section_pairs("Suspension vs invariant pooling: ION (supplement)", "Same equivariant seeds; ION max-pools them instead of suspending.",
+                                   [("ION-VoteNet", "procedural_ion_votenet"), ("EON-VoteNet", "procedural_eon_votenet")], args, args.out,
+                                   {"ION-VoteNet": (51.5, float("nan")), "EON-VoteNet": PAPER_MAP["EON-VoteNet"]}))
+    if "suspension" in args.sections:
+        parts.append(section_pairs("Where to suspend (paper Table 4)", "PreEON suspends one backbone layer earlier; FullEON keeps equivariance through aggregation.",
+                                   [("PreEON-VoteNet", "procedural_pre_eon_votenet"), ("FullEON-VoteNet", "procedural_full_eon_votenet"),
+                                    ("EON-VoteNet", "procedural_eon_votenet")], args, args.out, PAPER_MAP))
+    if "bins" in args.sections:
+        parts.append(section_pairs("Number of orientation bins N (supplement figure)", "N = 1 is VoteNet's function plus a foreground head; the paper reports a peak at N = 4.",
+                                   [(f"EON-VoteNet N={n}", f"procedural_eon_votenet_n{n}" if n != 4 else "procedural_eon_votenet") for n in (1, 2, 4, 6, 8)],
+                                   args, args.out))
+    if "objaug" in args.sections:
+        parts.append(section_pairs("Object-rotation augmentation (supplement)", "ObjAug turns each training object by up to 30 degrees about its own axis. Paper columns: with / without ObjAug (mAP@0.25).",
+                                   [("VoteNet + ObjAug", "procedural_votenet_objaug"), ("VoteNet", "procedural_votenet"),
+                                    ("EON-VoteNet + ObjAug", "procedural_eon_votenet_objaug"), ("EON-VoteNet", "procedural_eon_votenet")],
+                                   args, args.out, {"VoteNet + ObjAug": (PAPER_OBJAUG["VoteNet"][0], float("nan")),
+                                                    "EON-VoteNet + ObjAug": (PAPER_OBJAUG["EON-VoteNet"][0], float("nan")),
+                                                    "VoteNet": PAPER_MAP["VoteNet"], "EON-VoteNet": PAPER_MAP["EON-VoteNet"]}))
+    if "oracles" in args.sections:
+        parts.append(section_pairs("Oracles (paper Table 5)", "Ground-truth orientation bins and/or foreground segmentation at training and test.",
+                                   [("Oracle (ori.)", "procedural_eon_votenet_oracle_orientation"), ("Oracle (seg.)", "procedural_eon_votenet_oracle_segmentation"),
+                                    ("Oracle (ori. and seg.)", "procedural_eon_votenet_oracle_both"), ("EON-VoteNet", "procedural_eon_votenet")],
+                                   args, args.out, PAPER_MAP))
+    if "nocs" in args.sections:
+        parts.append(section_pairs("Category-level pose: VoteNet+NOCS (supplement)", "A NOCS head whose Procrustes pose replaces the heading.",
+                                   [("VoteNet+NOCS", "procedural_votenet_nocs"), ("VoteNet", "procedural_votenet")], args, args.out, PAPER_MAP))
+    if "speed" in args.sections:
+        parts.append(section_speed())
+    if args.outdoor_steps:
+        from bench.study_outdoor import outdoor_section
+
+        parts.append(outdoor_section(args.out / "outdoor", args.outdoor_steps))
+    text = "\n".join(parts).replace("nan", "")
+    args.results.parent.mkdir(parents=True, exist_ok=True)
+    args.results.write_text(text)
+    print(text)
+    print(f"[study] wrote {args.results}")
+    return 0
+
+
+HEADER = """# Results: the paper's claims on the procedural benchmark
+
+Produced by `{command}` (see `bench/study.py`). Every number below is measured by that command on
+this repository's procedural rooms (`eon.data.procedural`): 240 training rooms, 40 validation rooms
+and 40 rooms of the "unusual" split (objects at orientations unusual for the layout, the paper's
+"chairs facing the wall"), 4096 points per room, the CPU-sized KPConv backbone of
+`configs/procedural_eon_votenet.yaml`, {epochs} epochs at batch 8, seeds {seeds}. Both sides of
+every comparison share data, seeds, schedule and budget; nothing was tuned for either side. The
+paper's numbers are for ScanNetV2 with Scan2CAD labels at full scale (180 epochs, 40k points) and
+are printed beside ours for the shape of each claim, not as a target: a few CPU minutes per model
+is a tiny fraction of the paper's training, so absolute values are far lower.
+
+"""
+
+
+if __name__ == "__main__":
+    sys.exit(main())
