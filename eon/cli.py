@@ -172,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ply", default=None, help="also write a PLY of the box wireframes")
     p.add_argument("--score-threshold", type=float, default=0.3)
     p.add_argument("--features", type=int, default=None,
-                   help="feature columns after x,y,z in a .bin file (default: 3 for a colour model, 1 outdoors, else 0)")
+                   help="feature columns after x,y,z in a .bin file (default: 3 colour, 1 outdoor model, else 0)")
     p.add_argument("--calib", default=None,
                    help="outdoor: the frame's KITTI calib file (crops the scan to the camera's view)")
     p.add_argument("--label-2", dest="label_2", default=None,

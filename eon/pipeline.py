@@ -96,7 +96,8 @@ def annotated_dataset(dataset):
     inner = dataset
     while not hasattr(inner, "frame_annotations"):
         if not hasattr(inner, "dataset"):
-            raise ValueError(f"{type(dataset).__name__}: no KITTI annotations (frame_annotations) for an outdoor evaluation")
+            raise ValueError(f"{type(dataset).__name__}: no KITTI annotations (frame_annotations) "
+                             "for an outdoor evaluation")
         inner = inner.dataset
     return inner
 

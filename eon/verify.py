@@ -1,11 +1,12 @@
 """`eon verify`: the equivariance contract checked on a real model and real scenes.
 
 Scene level (exact): run a batch of procedural scenes (rooms indoors, streets outdoors) and the
-same scenes rotated by every element g_m of C_N. For an equivariant detector the seed features of the rotated scene are the original
-ones rolled by m along the group axis, and every proposal box is the original box rotated by g_m
-(centre rotated, yaw + 2*pi*m/N, same size, same scores). The report gives the worst deviation of
-each quantity; `passed` when all are within ``tolerance``. Plain VoteNet fails this by a wide
-margin (its boxes do not rotate with the scene), so the check can fail.
+same scenes rotated by every element g_m of C_N. For an equivariant detector the seed features of
+the rotated scene are the original ones rolled by m along the group axis, and every proposal box
+is the original box rotated by g_m (centre rotated, yaw + 2*pi*m/N, same size, same scores). The
+report gives the worst deviation of each quantity; `passed` when all are within ``tolerance``.
+Plain VoteNet or PointRCNN fails this by a wide margin (its boxes do not rotate with the scene),
+so the check can fail.
 
 Object level (the paper's Fig. 1): rotate ONE object in place by angles that are not group
 elements, leaving the rest of the scene fixed, and measure how much the predicted box of that
