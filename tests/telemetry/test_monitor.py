@@ -75,6 +75,8 @@ def test_monitor_records_metrics_boxes_eval_and_workers(tmp_path):
         raw.put("eon/t1/0/metrics", b"{not json")
         raw.put("eon/t1/0/boxes", b"EON1garbage")
         pump(monitor, lambda: monitor.handled >= 2 + 10 + 1 + 1 + 1 and monitor.malformed >= 2)
+        while monitor.process(timeout=0.3):  # the status replies count as handled too: drain
+            pass
     finally:
         for tel in ranks:
             tel.close()
