@@ -42,6 +42,31 @@ def region_orientation_mode(member_votes: Tensor, member_weight: Tensor, member_
     return prob_sum.masked_fill(~is_mode, -torch.inf).argmax(dim=-1)
 
 
+def check_sampling(sampling: str) -> None:
+    """Raise ValueError unless ``sampling`` is "vote_fps" or "seed_fps"."""
+    if sampling not in ("vote_fps", "seed_fps"):
+        raise ValueError(f"sampling must be 'vote_fps' or 'seed_fps', got {sampling!r}")
+
+
+def group_regions(
+    vote_xyz: Tensor, seed_xyz: Tensor, num_proposals: int, radius: float, num_samples: int, sampling: str
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Region centres and members of vote aggregation, scene frame.
+
+    vote_xyz, seed_xyz [B,S,3]. Centres are the votes picked by FPS on the votes ("vote_fps") or
+    on the seeds ("seed_fps"); members are the votes within ``radius`` (ball query). Returns
+    region_xyz [B,R,3], members long [B,R,k] vote indices, count long [B,R] and the member
+    offsets from their centre divided by ``radius`` [B,R,k,3].
+    """
+    if vote_xyz.shape[1] < num_proposals:
+        raise ValueError(f"{vote_xyz.shape[1]} votes are fewer than num_proposals={num_proposals}")
+    sample_from = vote_xyz if sampling == "vote_fps" else seed_xyz
+    region_xyz = gather(vote_xyz, farthest_point_sample(sample_from.detach(), num_proposals))
+    members, count = ball_query(vote_xyz.detach(), region_xyz.detach(), radius, num_samples)
+    offsets = (gather(vote_xyz, members) - region_xyz.unsqueeze(2)) / radius
+    return region_xyz, members, count, offsets
+
+
 class VoteAggregation(TensorDictModuleBase):
     """Reads (vote, xyz) [B,S,3], (vote, features) [B,S,C], (seed, xyz); with
     ``use_orientation`` also (seed, orientation_weights), (seed, orientation_logits) [B,S,G] and
@@ -63,8 +88,7 @@ class VoteAggregation(TensorDictModuleBase):
         use_orientation: bool = True,
     ):
         super().__init__()
-        if sampling not in ("vote_fps", "seed_fps"):
-            raise ValueError(f"sampling must be 'vote_fps' or 'seed_fps', got {sampling!r}")
+        check_sampling(sampling)
         self.num_proposals = num_proposals
         self.num_rotations = num_rotations
         self.radius = radius
@@ -86,13 +110,9 @@ class VoteAggregation(TensorDictModuleBase):
         ]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        vote_xyz, vote_features = td["vote", "xyz"], td["vote", "features"]
-        if vote_xyz.shape[1] < self.num_proposals:
-            raise ValueError(f"{vote_xyz.shape[1]} votes are fewer than num_proposals={self.num_proposals}")
-        sample_from = vote_xyz if self.sampling == "vote_fps" else td["seed", "xyz"]
-        centre_index = farthest_point_sample(sample_from.detach(), self.num_proposals)
-        region_xyz = gather(vote_xyz, centre_index)
-        members, count = ball_query(vote_xyz.detach(), region_xyz.detach(), self.radius, self.num_samples)
+        region_xyz, members, count, offsets = group_regions(
+            td["vote", "xyz"], td["seed", "xyz"], self.num_proposals, self.radius, self.num_samples, self.sampling
+        )
 
         if self.use_orientation:
             valid = torch.arange(self.num_samples, device=members.device) < count.unsqueeze(-1)
@@ -104,10 +124,9 @@ class VoteAggregation(TensorDictModuleBase):
         else:
             orientation = torch.zeros(region_xyz.shape[:2], dtype=torch.long, device=region_xyz.device)
 
-        offsets = (gather(vote_xyz, members) - region_xyz.unsqueeze(2)) / self.radius  # [B,R,k,3]
         inverse = self.rotations.to(offsets.dtype)[orientation].transpose(-1, -2)  # R(h~)^-1 [B,R,3,3]
         offsets = rotate_by_matrices(inverse.unsqueeze(2), offsets)
-        grouped = torch.cat([offsets, gather(vote_features, members)], dim=-1)
+        grouped = torch.cat([offsets, gather(td["vote", "features"], members)], dim=-1)
         region_features = self.mlp(grouped).amax(dim=2)
 
         td.set(("region", "xyz"), region_xyz)

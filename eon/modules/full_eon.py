@@ -29,12 +29,13 @@ from torch import Tensor, nn
 
 from eon.data.labels import equivalent_bins
 from eon.geometry.group import group_matrices
+from eon.modules.aggregation import check_sampling, group_regions
 from eon.modules.suspension import orientation_weights
 from eon.modules.voting import VoteGenerator, rotate_by_matrices
 from eon.nn.group_conv import GroupMixBlock
 from eon.nn.mlp import SharedMLP
 from eon.nn.pointnet2 import rotate_per_branch
-from eon.ops import ball_query, farthest_point_sample, gather
+from eon.ops import gather
 
 
 class EquivariantVoting(TensorDictModuleBase):
@@ -72,7 +73,7 @@ class EquivariantAggregation(TensorDictModuleBase):
     """Reads (vote, xyz), (vote, features_eqv) [B,S,C,G], (seed, xyz).
 
     Writes (region, xyz) [B,R,3], (region, features_eqv) [B,R,C',G], (region, members) [B,R,k],
-    (region, member_count) [B,R]. Centres and members as `VoteAggregation`.
+    (region, member_count) [B,R]. Centres and members as `VoteAggregation` (`group_regions`).
     """
 
     def __init__(
@@ -86,8 +87,7 @@ class EquivariantAggregation(TensorDictModuleBase):
         sampling: Literal["vote_fps", "seed_fps"] = "vote_fps",
     ):
         super().__init__()
-        if sampling not in ("vote_fps", "seed_fps"):
-            raise ValueError(f"sampling must be 'vote_fps' or 'seed_fps', got {sampling!r}")
+        check_sampling(sampling)
         self.num_proposals = num_proposals
         self.num_rotations = num_rotations
         self.radius = radius
@@ -100,17 +100,12 @@ class EquivariantAggregation(TensorDictModuleBase):
         self.out_keys = [("region", k) for k in ("xyz", "features_eqv", "members", "member_count")]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        vote_xyz, vote_features = td["vote", "xyz"], td["vote", "features_eqv"]
-        if vote_xyz.shape[1] < self.num_proposals:
-            raise ValueError(f"{vote_xyz.shape[1]} votes are fewer than num_proposals={self.num_proposals}")
-        sample_from = vote_xyz if self.sampling == "vote_fps" else td["seed", "xyz"]
-        region_xyz = gather(vote_xyz, farthest_point_sample(sample_from.detach(), self.num_proposals))
-        members, count = ball_query(vote_xyz.detach(), region_xyz.detach(), self.radius, self.num_samples)
-
-        offsets = (gather(vote_xyz, members) - region_xyz.unsqueeze(2)) / self.radius  # [B,R,k,3]
+        region_xyz, members, count, offsets = group_regions(
+            td["vote", "xyz"], td["seed", "xyz"], self.num_proposals, self.radius, self.num_samples, self.sampling
+        )
         grouped = torch.cat([
             rotate_per_branch(offsets, self.num_rotations),  # [B,R,G,k,3]: branch g sees g^-1 offsets
-            gather(vote_features, members).movedim(-1, 2),  # [B,R,G,k,C]
+            gather(td["vote", "features_eqv"], members).movedim(-1, 2),  # [B,R,G,k,C]
         ], dim=-1)
         per_branch = self.mlp(grouped).amax(dim=-2)  # [B,R,G,C']
         td.set(("region", "xyz"), region_xyz)
