@@ -158,7 +158,8 @@ def test_probing_during_training_publishes_and_leaves_the_run_unchanged(tmp_path
                   for line in (tmp_path / run / "metrics.jsonl").read_text().splitlines()]
             for run in ("probed", "plain")}
     assert rows["probed"] == rows["plain"]
-    probed, plain = (load_checkpoint(tmp_path / run / "checkpoints" / "last.pt")["model"] for run in ("probed", "plain"))
+    probed, plain = (load_checkpoint(tmp_path / run / "checkpoints" / "last.pt")["model"]
+                     for run in ("probed", "plain"))
     assert all(torch.equal(probed[k], plain[k]) for k in plain)  # the probe changes nothing, bitwise
 
 
