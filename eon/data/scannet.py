@@ -7,6 +7,7 @@
   (N,6) x,y,z,r,g,b in raw scan coordinates + an info ``.pkl`` with axis-aligned boxes
   [cx,cy,cz,dx,dy,dz] in the axis-aligned frame and the ``axis_align_matrix``). Scenes are in
   the axis-aligned frame, boxes have yaw 0.
+- `MMDet3DInfos`: the frames of an mmdet3d v1.x info ``.pkl`` (shared with `SunRGBDMMDet3D`).
 - `instance_from_boxes`: per-point instance ids from boxes (shared by every real reader).
 """
 
@@ -210,15 +211,11 @@ def resolve_info_path(data_root: Path, relative: str) -> Path:
     return data_root / relative
 
 
-class ScanNetMMDet3D(Dataset):
-    """The 18-class ScanNet benchmark in mmdetection3d's info-pkl layout.
+class MMDet3DInfos(Dataset):
+    """The frames (``data_list``) of an mmdetection3d v1.x info ``.pkl``; ``data_root`` (where the
+    point files are) defaults to the folder holding ``info_file``. Subclasses make the scenes."""
 
-    Item: a scene (eon.data.schema) in the axis-aligned frame, ``point_features`` = RGB in [0,1]
-    [P,3], gt boxes with yaw 0, labels in `SCANNET18_CLASSES` order, symmetry 0.
-    ``data_root`` defaults to the folder holding ``info_file``.
-    """
-
-    classes = SCANNET18_CLASSES
+    dataset_name = "mmdet3d"  # named in error messages
 
     def __init__(self, info_file, data_root=None):
         self.info_file = Path(info_file)
@@ -232,24 +229,43 @@ class ScanNetMMDet3D(Dataset):
     def __len__(self) -> int:
         return len(self.infos)
 
-    def __getitem__(self, index: int):
-        info = self.infos[index]
-        source = f"{self.info_file}[{index}]"
+    def read_frame(self, index: int, box_width: int):
+        """(info dict, source str, point file Path, points float32 [N,F], boxes float64 [K,box_width],
+        labels int64 [K]) of frame ``index``; ValueError naming the info file and frame if malformed."""
+        info, source = self.infos[index], f"{self.info_file}[{index}]"
         try:
             lidar = info["lidar_points"]
             path = resolve_info_path(self.data_root, lidar["lidar_path"])
             num_features = int(lidar.get("num_pts_feats", 6))
-            align = np.asarray(info.get("axis_align_matrix", np.eye(4)), dtype=np.float64)
             instances = info.get("instances", [])
-            boxes = np.array([inst["bbox_3d"] for inst in instances], dtype=np.float64).reshape(-1, 6)
+            boxes = np.array([inst["bbox_3d"] for inst in instances], dtype=np.float64).reshape(-1, box_width)
             labels = np.array([inst["bbox_label_3d"] for inst in instances], dtype=np.int64)
         except (KeyError, TypeError, ValueError) as err:
-            raise ValueError(f"{source}: malformed mmdet3d ScanNet info ({type(err).__name__}: {err})") from None
-        if align.shape != (4, 4) or not np.isfinite(align).all():
+            raise ValueError(f"{source}: malformed mmdet3d {self.dataset_name} info ({type(err).__name__}: {err})") from None
+        return info, source, path, read_points_bin(path, num_features), boxes, labels
+
+
+class ScanNetMMDet3D(MMDet3DInfos):
+    """The 18-class ScanNet benchmark in mmdetection3d's info-pkl layout.
+
+    Item: a scene (eon.data.schema) in the axis-aligned frame, ``point_features`` = RGB in [0,1]
+    [P,3], gt boxes with yaw 0, labels in `SCANNET18_CLASSES` order, symmetry 0.
+    ``data_root`` defaults to the folder holding ``info_file``.
+    """
+
+    classes = SCANNET18_CLASSES
+    dataset_name = "ScanNet"
+
+    def __getitem__(self, index: int):
+        info, source, path, raw, boxes, labels = self.read_frame(index, box_width=6)
+        try:
+            align = np.asarray(info.get("axis_align_matrix", np.eye(4)), dtype=np.float64)
+        except (TypeError, ValueError):
+            align = None
+        if align is None or align.shape != (4, 4) or not np.isfinite(align).all():
             raise ValueError(f"{source}: axis_align_matrix must be a finite 4x4 matrix")
-        raw = read_points_bin(path, num_features)
         points = transform_points(align, raw[:, :3])
-        colors = raw[:, 3:6] / 255.0 if num_features >= 6 else np.zeros((len(raw), 0), np.float32)
+        colors = raw[:, 3:6] / 255.0 if raw.shape[1] >= 6 else np.zeros((len(raw), 0), np.float32)
         gt = np.concatenate([boxes, np.zeros((len(boxes), 1))], axis=1).astype(np.float32)
         points_t = torch.from_numpy(points)
         return make_scene(

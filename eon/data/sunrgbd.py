@@ -19,8 +19,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from eon.data.safe_pickle import load_pickle
-from eon.data.scannet import resolve_info_path, instance_from_boxes, read_points_bin
+from eon.data.scannet import MMDet3DInfos, instance_from_boxes
 from eon.data.schema import make_scene
 from eon.geometry.group import wrap_angle
 
@@ -108,33 +107,12 @@ class SunRGBDVoteNet(Dataset):
         return _scene(points, boxes, labels, index, str(pc_file))
 
 
-class SunRGBDMMDet3D(Dataset):
+class SunRGBDMMDet3D(MMDet3DInfos):
     """SUN RGB-D in mmdetection3d's v1.x info-pkl layout (``data_list`` of frames)."""
 
     classes = SUNRGBD_CLASSES
-
-    def __init__(self, info_file, data_root=None):
-        self.info_file = Path(info_file)
-        self.data_root = Path(data_root) if data_root is not None else self.info_file.parent
-        infos = load_pickle(self.info_file)
-        data_list = infos.get("data_list") if isinstance(infos, dict) else infos
-        if not isinstance(data_list, list):
-            raise ValueError(f"{self.info_file}: expected a dict with a 'data_list' list (mmdet3d v1.x layout)")
-        self.infos = data_list
-
-    def __len__(self) -> int:
-        return len(self.infos)
+    dataset_name = "SUN RGB-D"
 
     def __getitem__(self, index: int):
-        info, source = self.infos[index], f"{self.info_file}[{index}]"
-        try:
-            lidar = info["lidar_points"]
-            path = resolve_info_path(self.data_root, lidar["lidar_path"])
-            num_features = int(lidar.get("num_pts_feats", 6))
-            instances = info.get("instances", [])
-            boxes = np.array([inst["bbox_3d"] for inst in instances], dtype=np.float64).reshape(-1, 7)
-            labels = np.array([inst["bbox_label_3d"] for inst in instances], dtype=np.int64)
-        except (KeyError, TypeError, ValueError) as err:
-            raise ValueError(f"{source}: malformed mmdet3d SUN RGB-D info ({type(err).__name__}: {err})") from None
-        points = read_points_bin(path, num_features)
+        _, source, path, points, boxes, labels = self.read_frame(index, box_width=7)
         return _scene(points, boxes, labels, index, f"{source} ({path})")
