@@ -267,7 +267,8 @@ class PointNet2Backbone(_PointBackbone):
         widths = [in_channels] + [mlp[-1] for mlp in sa_channels]
         self.sa_layers = nn.ModuleList(
             EquivariantSetAbstraction(
-                npoints[i], radii[i], nsamples[i], widths[i], sa_channels[i], num_rotations, normalize_xyz, act
+                npoints[i], radii[i], nsamples[i], widths[i], sa_channels[i],
+                num_rotations=num_rotations, normalize_xyz=normalize_xyz, activation=act,
             )
             for i in range(len(npoints))
         )

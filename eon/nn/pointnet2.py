@@ -93,20 +93,11 @@ class EquivariantSetAbstraction(SetAbstraction):
     features) or None) -> (new_xyz [B,S,3], new_features [B,S,C',G], index long [B,S]).
     """
 
-    def __init__(
-        self,
-        npoint: int,
-        radius: float,
-        nsample: int,
-        in_channels: int,
-        mlp_channels: Sequence[int],
-        num_rotations: int,
-        normalize_xyz: bool = True,
-        activation: nn.Module | None = None,
-    ):
-        super().__init__(npoint, radius, nsample, in_channels, mlp_channels, normalize_xyz, activation)
+    def __init__(self, *args, num_rotations: int, **kwargs):
+        """The arguments of `SetAbstraction`, plus the group size ``num_rotations`` (keyword)."""
+        super().__init__(*args, **kwargs)
         self.num_rotations = num_rotations
-        self.mix = GroupMixBlock(self.out_channels, num_rotations, activation)
+        self.mix = GroupMixBlock(self.out_channels, num_rotations, self.mlp.activation)
 
     def forward(self, xyz: Tensor, features: Tensor | None = None):
         self._check_features(xyz, features)
