@@ -29,7 +29,7 @@ from torch import Tensor
 
 from eon.detectors.config import DetectorConfig, LossConfig
 from eon.geometry.box_coder import BoxCoder
-from eon.losses import DetectionLoss, SeedLoss, VoteNetLoss
+from eon.losses import AuxiliaryLoss, DetectionLoss, SeedLoss, VoteNetLoss
 from eon.modules import (
     InvariantPooling,
     PostProcess,
@@ -42,7 +42,6 @@ from eon.modules import (
     Voting,
 )
 from eon.modules.full_eon import (
-    AuxiliaryLoss,
     EquivariantAggregation,
     EquivariantVoting,
     RegionOrientationLoss,

@@ -1,5 +1,5 @@
 """Losses as TensorDict modules writing scalars under ("loss", name)."""
 
-from eon.losses.detection import DetectionLoss, SeedLoss, VoteNetLoss
+from eon.losses.detection import AuxiliaryLoss, DetectionLoss, SeedLoss, VoteNetLoss
 
-__all__ = ["VoteNetLoss", "SeedLoss", "DetectionLoss"]
+__all__ = ["VoteNetLoss", "SeedLoss", "DetectionLoss", "AuxiliaryLoss"]

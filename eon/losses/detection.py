@@ -182,3 +182,27 @@ class DetectionLoss(TensorDictModuleBase):
             total = total + self.seed_weight * (seed["loss", "foreground"] + seed["loss", "orientation"])
         losses.set(("loss", "total"), self.scale * total)
         return losses
+
+
+class AuxiliaryLoss(TensorDictModuleBase):
+    """A detector loss plus one extra term: ("loss", "total") += scale * weight * extra.
+
+    ``base`` is a `DetectionLoss` (its ``scale`` is reused), ``extra`` a loss module
+    writing ("loss", ``name``).
+    """
+
+    def __init__(self, base: TensorDictModuleBase, extra: TensorDictModuleBase, name: str, weight: float):
+        super().__init__()
+        self.base = base
+        self.extra = extra
+        self.name = name
+        self.weight = weight
+        self.in_keys = list(dict.fromkeys(base.in_keys + extra.in_keys))
+        self.out_keys = base.out_keys + [("loss", name)]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        losses = self.base(td)
+        term = self.extra(td)["loss", self.name]
+        losses.set(("loss", self.name), term)
+        losses.set(("loss", "total"), losses["loss", "total"] + self.base.scale * self.weight * term)
+        return losses

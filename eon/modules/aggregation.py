@@ -16,7 +16,7 @@ from typing import Literal
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torch import Tensor, nn
+from torch import Tensor
 
 from eon.geometry.group import group_matrices
 from eon.modules.voting import rotate_by_matrices

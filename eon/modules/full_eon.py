@@ -22,7 +22,6 @@ import math
 from typing import Literal
 
 import torch
-import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
@@ -203,27 +202,3 @@ class RegionOrientationLoss(TensorDictModuleBase):
             best = torch.where(positive, best, torch.zeros_like(best))
             loss = -best.sum() / (positive.sum() + 1e-6)
         return TensorDict({"loss": {"region_orientation": loss}}, batch_size=[])
-
-
-class AuxiliaryLoss(TensorDictModuleBase):
-    """A detector loss plus one extra term: ("loss", "total") += scale * weight * extra.
-
-    ``base`` is an `eon.losses.DetectionLoss` (its ``scale`` is reused), ``extra`` a loss module
-    writing ("loss", ``name``).
-    """
-
-    def __init__(self, base: TensorDictModuleBase, extra: TensorDictModuleBase, name: str, weight: float):
-        super().__init__()
-        self.base = base
-        self.extra = extra
-        self.name = name
-        self.weight = weight
-        self.in_keys = list(dict.fromkeys(base.in_keys + extra.in_keys))
-        self.out_keys = base.out_keys + [("loss", name)]
-
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        losses = self.base(td)
-        term = self.extra(td)["loss", self.name]
-        losses.set(("loss", self.name), term)
-        losses.set(("loss", "total"), losses["loss", "total"] + self.base.scale * self.weight * term)
-        return losses
