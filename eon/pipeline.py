@@ -9,13 +9,11 @@ import warnings
 from functools import partial
 from pathlib import Path
 
-import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
 from eon.data.collate import collate_scenes
-from eon.data.kitti import lidar_to_camera_boxes
-from eon.data.procedural_street import IMAGE_SHAPE, image_boxes
+from eon.data.kitti import IMAGE_SHAPE, image_boxes, lidar_to_camera_boxes, observation_angle
 from eon.eval.indoor import IndoorEvaluator, format_table
 from eon.eval.kitti import KittiEvaluator, format_kitti_table, gt_frame_from_annotations
 from eon.experiment import OUTDOOR_DATASETS, ExperimentConfig, build_dataset, build_model, class_names, config_dict
@@ -106,17 +104,16 @@ def kitti_detection_frame(boxes, scores, labels, names, calib, image_shape=IMAGE
     """One frame's detections for `KittiEvaluator` / `write_label_2`: lidar ``boxes`` [D,7],
     ``scores`` [D], ``labels`` [D] (indices into ``names``) -> {name, bbox, score, boxes, alpha}.
     The 2D box bounds the box's projection by ``calib`` clipped to the image (zeros when it is
-    not in view); alpha = rotation_y - atan2(x, z) of the camera-frame box centre."""
+    not in view); alpha = `observation_angle` of the camera-frame box."""
     boxes = torch.as_tensor(boxes).detach().double().cpu().numpy().reshape(-1, 7)
     location, _, rotation_y = lidar_to_camera_boxes(boxes, calib)
-    alpha = np.remainder(rotation_y - np.arctan2(location[:, 0], location[:, 2]) + math.pi, 2 * math.pi) - math.pi
     bbox, _ = image_boxes(boxes, calib, image_shape)
     return {
         "name": [names[int(k)] for k in torch.as_tensor(labels).tolist()],
         "bbox": bbox,
         "score": torch.as_tensor(scores).detach().double().cpu().numpy().reshape(-1),
         "boxes": boxes,
-        "alpha": alpha,
+        "alpha": observation_angle(location, rotation_y),
     }
 
 

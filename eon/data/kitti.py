@@ -28,6 +28,7 @@ KITTI_CLASSES: tuple[str, ...] = ("Car", "Pedestrian", "Cyclist")
 DIFFICULTY_NAMES: tuple[str, ...] = ("easy", "moderate", "hard")  # index; -1 = unknown
 # (minimum 2D box height px, maximum occlusion level, maximum truncation), KITTI devkit
 _DIFFICULTY_RULES = ((40.0, 0, 0.15), (25.0, 1, 0.30), (25.0, 2, 0.50))
+IMAGE_SHAPE = (375, 1242)  # (height, width) px of KITTI's left colour image
 
 
 @dataclass
@@ -181,15 +182,57 @@ def difficulty(objects: KittiObjects) -> np.ndarray:
     return level
 
 
-def fov_mask(points: np.ndarray, calib: KittiCalib, image_shape=(375, 1242)) -> np.ndarray:
+def observation_angle(location, rotation_y) -> np.ndarray:
+    """KITTI's alpha [K]: rotation_y - atan2(x, z) of the camera-frame ``location`` [K,3], wrapped to [-pi, pi)."""
+    location = np.asarray(location, np.float64).reshape(-1, 3)
+    return _wrap(np.asarray(rotation_y, np.float64) - np.arctan2(location[:, 0], location[:, 2]))
+
+
+def _project(xyz: np.ndarray, calib: KittiCalib) -> np.ndarray:
+    """Lidar points [...,3] -> homogeneous P2 image coordinates (u*w, v*w, w) [...,3]."""
+    rect = xyz @ calib.velo_to_rect[:3, :3].T + calib.velo_to_rect[:3, 3]
+    return rect @ calib.P2[:, :3].T + calib.P2[:, 3]
+
+
+def fov_mask(points: np.ndarray, calib: KittiCalib, image_shape=IMAGE_SHAPE) -> np.ndarray:
     """bool [N]: lidar points [N,>=3] in front of the camera that project inside the P2 image (H, W)."""
-    rect = points[:, :3].astype(np.float64) @ calib.velo_to_rect[:3, :3].T + calib.velo_to_rect[:3, 3]
-    uvw = rect @ calib.P2[:, :3].T + calib.P2[:, 3]
+    uvw = _project(points[:, :3].astype(np.float64), calib)
     depth = uvw[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         u, v = uvw[:, 0] / depth, uvw[:, 1] / depth
     height, width = image_shape
     return (depth > 0) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+
+
+def image_boxes(boxes: np.ndarray, calib: KittiCalib, image_shape=IMAGE_SHAPE, grid: int = 5):
+    """(bbox2d [K,4] (left, top, right, bottom) px, truncation [K]) of lidar boxes [K,7].
+
+    The 2D box bounds the projection of the part of the box in front of the camera, clipped to
+    the image ([0,0,0,0] if none of it is visible); truncation is the fraction of a ``grid``^3
+    lattice over the box (corners included) that falls outside the image or behind the camera.
+    """
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 7)
+    s = np.linspace(-0.5, 0.5, grid)
+    lattice = np.stack(np.meshgrid(s, s, s, indexing="ij"), -1).reshape(-1, 3)
+    local = lattice[None] * boxes[:, None, 3:6]  # [K,G,3]
+    c, sn = np.cos(boxes[:, 6:7]), np.sin(boxes[:, 6:7])
+    xyz = np.stack([c * local[..., 0] - sn * local[..., 1], sn * local[..., 0] + c * local[..., 1], local[..., 2]], -1)
+    uvw = _project(xyz + boxes[:, None, :3], calib)
+    front = uvw[..., 2] > 0.1
+    depth = np.where(front, uvw[..., 2], 1.0)
+    u, v = uvw[..., 0] / depth, uvw[..., 1] / depth
+    height, width = image_shape
+    inside = front & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    truncation = 1.0 - inside.mean(1)
+    big = np.inf
+    left = np.where(front, u, big).min(1).clip(0, width - 1)
+    top = np.where(front, v, big).min(1).clip(0, height - 1)
+    right = np.where(front, u, -big).max(1).clip(0, width - 1)
+    bottom = np.where(front, v, -big).max(1).clip(0, height - 1)
+    bbox = np.stack([left, top, right, bottom], 1)
+    empty = ~inside.any(1)
+    bbox[empty] = 0.0
+    return bbox, truncation
 
 
 @dataclass
@@ -215,7 +258,7 @@ class KittiDataset(Dataset):
 
     classes = KITTI_CLASSES
 
-    def __init__(self, root, split: str = "training", frames=None, fov_crop: bool = False, image_shape=(375, 1242)):
+    def __init__(self, root, split: str = "training", frames=None, fov_crop: bool = False, image_shape=IMAGE_SHAPE):
         self.dir = Path(root) / split
         if not (self.dir / "velodyne").is_dir():
             raise ValueError(f"{self.dir / 'velodyne'}: KITTI velodyne folder does not exist")

@@ -37,7 +37,17 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from eon.data.kitti import KITTI_CLASSES, KittiCalib, KittiFrame, KittiObjects, difficulty, lidar_to_camera_boxes
+from eon.data.kitti import (
+    IMAGE_SHAPE,
+    KITTI_CLASSES,
+    KittiCalib,
+    KittiFrame,
+    KittiObjects,
+    difficulty,
+    image_boxes,
+    lidar_to_camera_boxes,
+    observation_angle,
+)
 from eon.data.procedural import _footprint, _inside_any, _Room
 from eon.data.schema import make_scene
 
@@ -46,7 +56,6 @@ CAR, PEDESTRIAN, CYCLIST = range(3)
 SENSOR_HEIGHT = 1.73
 # HDL-64E-like rings: upper block +2 .. -8.33 deg, lower block -8.83 .. -24.8 deg
 RING_ELEVATIONS_DEG = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.8, 32)])
-IMAGE_SHAPE = (375, 1242)
 # An ideal KITTI-like rig: the camera 0.27 m ahead of and 0.08 m below the LiDAR, KITTI's P2 intrinsics.
 CALIB = KittiCalib(
     P2=np.array(
@@ -587,48 +596,14 @@ class _Sensor:
 # ---------------------------------------------------------------------------------------------
 
 
-def image_boxes(boxes: np.ndarray, calib: KittiCalib = CALIB, image_shape=IMAGE_SHAPE, grid: int = 5):
-    """(bbox2d [K,4] (left, top, right, bottom) px, truncation [K]) of LiDAR boxes [K,7].
-
-    The 2D box bounds the projection of the part of the box in front of the camera, clipped to
-    the image ([0,0,0,0] if none of it is visible); truncation is the fraction of a ``grid``^3
-    lattice over the box (corners included) that falls outside the image or behind the camera.
-    """
-    boxes = np.asarray(boxes, np.float64).reshape(-1, 7)
-    s = np.linspace(-0.5, 0.5, grid)
-    lattice = np.stack(np.meshgrid(s, s, s, indexing="ij"), -1).reshape(-1, 3)
-    local = lattice[None] * boxes[:, None, 3:6]  # [K,G,3]
-    c, sn = np.cos(boxes[:, 6:7]), np.sin(boxes[:, 6:7])
-    xyz = np.stack([c * local[..., 0] - sn * local[..., 1], sn * local[..., 0] + c * local[..., 1], local[..., 2]], -1)
-    xyz = xyz + boxes[:, None, :3]
-    rect = xyz @ calib.velo_to_rect[:3, :3].T + calib.velo_to_rect[:3, 3]
-    uvw = rect @ calib.P2[:, :3].T + calib.P2[:, 3]
-    front = uvw[..., 2] > 0.1
-    depth = np.where(front, uvw[..., 2], 1.0)
-    u, v = uvw[..., 0] / depth, uvw[..., 1] / depth
-    height, width = image_shape
-    inside = front & (u >= 0) & (u < width) & (v >= 0) & (v < height)
-    truncation = 1.0 - inside.mean(1)
-    big = np.inf
-    left = np.where(front, u, big).min(1).clip(0, width - 1)
-    top = np.where(front, v, big).min(1).clip(0, height - 1)
-    right = np.where(front, u, -big).max(1).clip(0, width - 1)
-    bottom = np.where(front, v, -big).max(1).clip(0, height - 1)
-    bbox = np.stack([left, top, right, bottom], 1)
-    empty = ~inside.any(1)
-    bbox[empty] = 0.0
-    return bbox, truncation
-
-
 def _annotations(frame: str, boxes: np.ndarray, labels: np.ndarray, blocked: np.ndarray) -> KittiFrame:
     location, dims_hwl, rotation_y = lidar_to_camera_boxes(boxes, CALIB)
-    alpha = np.remainder(rotation_y - np.arctan2(location[:, 0], location[:, 2]) + math.pi, 2 * math.pi) - math.pi
-    bbox, truncated = image_boxes(boxes)
+    bbox, truncated = image_boxes(boxes, CALIB, IMAGE_SHAPE)
     objects = KittiObjects(
         types=[KITTI_CLASSES[k] for k in labels],
         truncated=truncated,
         occluded=np.digitize(blocked, OCCLUSION_THRESHOLDS).astype(np.int64),
-        alpha=alpha,
+        alpha=observation_angle(location, rotation_y),
         bbox2d=bbox,
         dims_hwl=dims_hwl,
         location=location,

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from eon.data.kitti import KITTI_CLASSES, camera_to_lidar_boxes, difficulty
+from eon.data.kitti import KITTI_CLASSES, camera_to_lidar_boxes, difficulty, image_boxes
 from eon.data.procedural_street import (
     CALIB,
     CAR,
@@ -19,7 +19,6 @@ from eon.data.procedural_street import (
     ProceduralStreet,
     StreetLayout,
     build_object,
-    image_boxes,
     place_parts,
 )
 from eon.geometry.boxes import box_corners, points_in_boxes
@@ -172,7 +171,7 @@ def test_difficulty_attributes_are_in_range_and_consistent(data, scenes):
 def test_image_boxes_match_projected_corners():
     boxes = np.array([[15.0, 2.0, -0.9, 4.2, 1.7, 1.5, 0.3], [8.0, -1.0, -0.8, 0.7, 0.6, 1.8, 2.0],
                       [12.0, 11.0, -0.9, 4.0, 1.8, 1.5, 0.0], [-10.0, 0.0, -0.9, 4.0, 1.8, 1.5, 0.0]])
-    bbox, truncation = image_boxes(boxes)
+    bbox, truncation = image_boxes(boxes, CALIB)
     corners = box_corners(torch.from_numpy(boxes)).numpy()
     rect = corners @ CALIB.velo_to_rect[:3, :3].T + CALIB.velo_to_rect[:3, 3]
     uvw = rect @ CALIB.P2[:, :3].T + CALIB.P2[:, 3]

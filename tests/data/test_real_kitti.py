@@ -16,6 +16,7 @@ from eon.data.kitti import (
     difficulty,
     fov_mask,
     lidar_to_camera_boxes,
+    observation_angle,
     read_calib,
     read_label,
     read_velodyne,
@@ -48,6 +49,13 @@ def test_every_labelled_box_contains_lidar_points():
     assert annotations.dontcare_bbox2d.shape == (2, 4)
     assert annotations.objects.types.count("DontCare") == 2
 
+
+
+def test_observation_angle_matches_the_labels_alpha(frame):
+    objects, _ = frame
+    cared = np.array([t != "DontCare" for t in objects.types])
+    alpha = observation_angle(objects.location, objects.rotation_y)
+    assert np.abs(np.remainder(alpha - objects.alpha + math.pi, 2 * math.pi) - math.pi)[cared].max() < 0.02  # labels: 2 decimals
 
 def test_camera_lidar_round_trip_is_exact(frame):
     objects, calib = frame
