@@ -114,14 +114,13 @@ def _convert(tp, value, source: str, key: str):
     if origin in (Union, types.UnionType):
         if value is None and type(None) in args:
             return None
-        errors = []
         for arg in args:
             if arg is type(None):
                 continue
             try:
                 return _convert(arg, value, source, key)
-            except ConfigError as err:
-                errors.append(err)
+            except ConfigError:
+                pass
         raise bad
     if origin is Literal:
         if value not in args:
@@ -144,22 +143,12 @@ def _convert(tp, value, source: str, key: str):
         if not isinstance(value, dict):
             raise bad
         return dict(value)
-    if tp is bool:
-        if not isinstance(value, bool):
+    if tp in (bool, int, float, str):
+        accepted = (int, float) if tp is float else tp
+        # bool is a subclass of int: true/false is not a number here
+        if not isinstance(value, accepted) or (isinstance(value, bool) and tp is not bool):
             raise bad
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise bad
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise bad
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise bad
-        return value
+        return float(value) if tp is float else value
     return value
 
 
