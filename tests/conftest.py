@@ -18,3 +18,16 @@ def real_data_dir() -> Path:
     if not path.is_dir():
         pytest.skip(f"real sample data not found at {path} (set EON_REAL_DATA)")
     return path
+
+
+@pytest.fixture(scope="session")
+def real_sample(real_data_dir):
+    """``real_sample(relative)``: the path ``real_data_dir / relative``; skips the test when it is absent."""
+
+    def find(relative: str) -> Path:
+        path = real_data_dir / relative
+        if not path.exists():
+            pytest.skip(f"real sample {path} not found (set EON_REAL_DATA)")
+        return path
+
+    return find

@@ -1,7 +1,6 @@
 """KITTI reader on the real frame 000134: boxes vs lidar points, exact camera<->lidar, difficulty, errors."""
 
 import math
-import os
 import shutil
 from pathlib import Path
 
@@ -23,21 +22,20 @@ from eon.data.kitti import (
 )
 from eon.geometry.boxes import box_corners, points_in_boxes
 
-REAL = Path(os.environ.get("EON_REAL_DATA", Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"))
-ROOT = REAL / "kitti"
-FRAME = ROOT / "training"
-pytestmark = pytest.mark.skipif(
-    not (FRAME / "velodyne" / "000134.bin").exists(), reason=f"real KITTI sample not found at {ROOT} (set EON_REAL_DATA)"
-)
+
+@pytest.fixture(scope="module")
+def root(real_sample) -> Path:
+    """The KITTI sample: <root>/training holds frame 000134."""
+    return real_sample("kitti/training/velodyne/000134.bin").parents[2]
 
 
 @pytest.fixture(scope="module")
-def frame():
-    return read_label(FRAME / "label_2" / "000134.txt"), read_calib(FRAME / "calib" / "000134.txt")
+def frame(root):
+    return read_label(root / "training" / "label_2" / "000134.txt"), read_calib(root / "training" / "calib" / "000134.txt")
 
 
-def test_every_labelled_box_contains_lidar_points():
-    dataset = KittiDataset(ROOT)
+def test_every_labelled_box_contains_lidar_points(root):
+    dataset = KittiDataset(root)
     scene = dataset[0]
     names = [KITTI_CLASSES[i] for i in scene["gt", "labels"]]
     assert sorted(set(names)) == ["Car", "Cyclist", "Pedestrian"]
@@ -116,27 +114,27 @@ def test_difficulty_levels(frame):
     assert levels[0] == 1 and levels[1] == -1 and levels[2] == -1
 
 
-def test_fov_crop(frame):
+def test_fov_crop(frame, root):
     _, calib = frame
-    points = read_velodyne(FRAME / "velodyne" / "000134.bin")
+    points = read_velodyne(root / "training" / "velodyne" / "000134.bin")
     assert fov_mask(points, calib).mean() > 0.99  # the sample is already cropped to the camera view
     behind = points.copy()
     behind[:, 0] = -behind[:, 0]
     assert not fov_mask(behind, calib).any()
-    assert len(KittiDataset(ROOT, fov_crop=True)[0]["points"]) > 0.99 * len(points)
+    assert len(KittiDataset(root, fov_crop=True)[0]["points"]) > 0.99 * len(points)
 
 
-def test_bad_files_are_reported_by_name(tmp_path):
-    root = tmp_path / "kitti"
-    shutil.copytree(ROOT, root)
-    frame = root / "training"
+def test_bad_files_are_reported_by_name(tmp_path, root):
+    copy = tmp_path / "kitti"
+    shutil.copytree(root, copy)
+    frame = copy / "training"
     for sub in ("velodyne", "calib", "label_2"):  # the copied fixture is read-only
         for path in (frame / sub).iterdir():
             path.chmod(0o644)
     velodyne = frame / "velodyne" / "000134.bin"
     velodyne.write_bytes(velodyne.read_bytes()[:-6])
     with pytest.raises(ValueError, match="000134.bin: size .* not a positive multiple of the 16-byte record"):
-        KittiDataset(root)[0]
+        KittiDataset(copy)[0]
 
     calib = frame / "calib" / "000134.txt"
     text = calib.read_text()

@@ -2,7 +2,6 @@
 
 import json
 import math
-import os
 import shutil
 from pathlib import Path
 
@@ -23,17 +22,20 @@ from eon.data.scan2cad import (
 from eon.data.scannet import read_ply_vertices
 from eon.geometry.boxes import points_in_boxes, points_to_box_frame
 
-REAL = Path(os.environ.get("EON_REAL_DATA", Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"))
-SAMPLE = REAL / "scan2cad"
-PLY = SAMPLE / "scene0470_00_vh_clean_2.ply"
-ANNOTATION = SAMPLE / "scene0470_00_annotation.json"
 SPLITS = default_splits_dir()
-pytestmark = [
-    pytest.mark.skipif(not PLY.exists(), reason=f"real Scan2CAD sample not found at {SAMPLE} (set EON_REAL_DATA)"),
-    pytest.mark.skipif(
-        not (SPLITS / "shapenet_taxonomy.json").exists(), reason=f"dataset metadata not found at {SPLITS} (set EON_SPLITS)"
-    ),
-]
+pytestmark = pytest.mark.skipif(
+    not (SPLITS / "shapenet_taxonomy.json").exists(), reason=f"dataset metadata not found at {SPLITS} (set EON_SPLITS)"
+)
+
+
+@pytest.fixture(scope="module")
+def ply(real_sample) -> Path:
+    return real_sample("scan2cad/scene0470_00_vh_clean_2.ply")
+
+
+@pytest.fixture(scope="module")
+def annotation_file(real_sample) -> Path:
+    return real_sample("scan2cad/scene0470_00_annotation.json")
 
 
 @pytest.fixture(scope="module")
@@ -42,10 +44,10 @@ def class_map():
 
 
 @pytest.fixture(scope="module")
-def sample(class_map):
-    entry = load_scan2cad_annotations(ANNOTATION)["scene0470_00"]
-    xyz, rgb = read_ply_vertices(PLY)
-    boxes, labels, symmetry = scan2cad_boxes(entry, class_map, source=str(ANNOTATION))
+def sample(class_map, ply, annotation_file):
+    entry = load_scan2cad_annotations(annotation_file)["scene0470_00"]
+    xyz, rgb = read_ply_vertices(ply)
+    boxes, labels, symmetry = scan2cad_boxes(entry, class_map, source=str(annotation_file))
     return entry, xyz, rgb, boxes, labels, symmetry
 
 
@@ -117,12 +119,12 @@ def test_axis_alignment_moves_boxes_with_the_points(sample, class_map):
     assert (before - after).abs().max() <= 2  # only float rounding on box faces
 
 
-def test_annotations_accept_a_list_or_one_entry(tmp_path):
-    entry = json.loads(ANNOTATION.read_text())[0]
+def test_annotations_accept_a_list_or_one_entry(tmp_path, annotation_file):
+    entry = json.loads(annotation_file.read_text())[0]
     single = tmp_path / "single.json"
     single.write_text(json.dumps(entry))
     assert list(load_scan2cad_annotations(single)) == ["scene0470_00"]
-    assert list(load_scan2cad_annotations(ANNOTATION)) == ["scene0470_00"]
+    assert list(load_scan2cad_annotations(annotation_file)) == ["scene0470_00"]
 
 
 def test_malformed_json_names_the_file(tmp_path):
@@ -132,8 +134,8 @@ def test_malformed_json_names_the_file(tmp_path):
         load_scan2cad_annotations(bad)
 
 
-def test_unknown_synset_is_an_error_and_other_categories_are_others(class_map):
-    entry = json.loads(ANNOTATION.read_text())[0]
+def test_unknown_synset_is_an_error_and_other_categories_are_others(class_map, annotation_file):
+    entry = json.loads(annotation_file.read_text())[0]
     entry["aligned_models"][0]["catid_cad"] = "99999999"
     with pytest.raises(ValueError, match="annotation.json.*unknown ShapeNet synset '99999999'"):
         scan2cad_boxes(entry, class_map, source="annotation.json")
@@ -172,22 +174,22 @@ def test_ply_reader_ascii_binary_big_endian_agree_and_truncation_is_reported(tmp
         read_ply_vertices(tmp_path / "not.ply")
 
 
-def _fake_scans(tmp_path):
+def _fake_scans(tmp_path, ply, annotation_file):
     """A ScanNet scans folder with the real scene0470_00 and a broken copy scene0471_00."""
     scans = tmp_path / "scans"
     (scans / "scene0470_00").mkdir(parents=True)
     (scans / "scene0471_00").mkdir()
-    shutil.copy(PLY, scans / "scene0470_00" / PLY.name)
-    (scans / "scene0471_00" / "scene0471_00_vh_clean_2.ply").write_bytes(PLY.read_bytes()[:100_000])
-    entry = json.loads(ANNOTATION.read_text())[0]
+    shutil.copy(ply, scans / "scene0470_00" / ply.name)
+    (scans / "scene0471_00" / "scene0471_00_vh_clean_2.ply").write_bytes(ply.read_bytes()[:100_000])
+    entry = json.loads(annotation_file.read_text())[0]
     broken = dict(entry, id_scan="scene0471_00")
     annotation = tmp_path / "full_annotations.json"
     annotation.write_text(json.dumps([entry, broken]))
     return scans, annotation
 
 
-def test_prepare_goes_on_past_a_broken_scene_and_restarts(tmp_path):
-    scans, annotation = _fake_scans(tmp_path)
+def test_prepare_goes_on_past_a_broken_scene_and_restarts(tmp_path, ply, annotation_file):
+    scans, annotation = _fake_scans(tmp_path, ply, annotation_file)
     out = tmp_path / "prepared"
     report = prepare_scannet(scans, annotation, out, SPLITS, progress=False)
     assert report.written == ["scene0470_00"]
@@ -208,8 +210,8 @@ def test_prepare_goes_on_past_a_broken_scene_and_restarts(tmp_path):
     assert (counts >= 300).all(), counts.tolist()
 
 
-def test_prepare_applies_the_axis_alignment_to_points_and_boxes(tmp_path):
-    scans, annotation = _fake_scans(tmp_path)
+def test_prepare_applies_the_axis_alignment_to_points_and_boxes(tmp_path, ply, annotation_file):
+    scans, annotation = _fake_scans(tmp_path, ply, annotation_file)
     shutil.rmtree(scans / "scene0471_00")
     (scans / "scene0470_00" / "scene0470_00.txt").write_text(
         "sceneType = Apartment\naxisAlignment = 0 -1 0 2.5 1 0 0 -1.0 0 0 1 0.1 0 0 0 1\n"
@@ -217,7 +219,7 @@ def test_prepare_applies_the_axis_alignment_to_points_and_boxes(tmp_path):
     out = tmp_path / "prepared"
     prepare_scannet(scans, annotation, out, SPLITS, progress=False)
     scene = ScanNetScan2CAD(out)[0]
-    xyz, _ = read_ply_vertices(PLY)
+    xyz, _ = read_ply_vertices(ply)
     np.testing.assert_allclose(scene["points"][:, 0].numpy(), -xyz[:, 1] + 2.5, atol=1e-5)
     counts = torch.bincount(scene["instance"] + 1, minlength=8)[1:]
     assert (counts >= 300).all(), counts.tolist()

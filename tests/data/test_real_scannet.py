@@ -1,6 +1,5 @@
 """ScanNet 18-class mmdet3d layout on the real sample scene0000_00, point files, axis alignment."""
 
-import os
 import pickle
 from pathlib import Path
 
@@ -12,15 +11,15 @@ from eon.data.safe_pickle import load_pickle
 from eon.data.scannet import SCANNET18_CLASSES, ScanNetMMDet3D, read_axis_alignment, read_points_bin
 from eon.geometry.boxes import points_in_boxes
 
-REAL = Path(os.environ.get("EON_REAL_DATA", Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"))
-SAMPLE = REAL / "scannet"
-INFO = SAMPLE / "scannet_infos.pkl"
-needs_sample = pytest.mark.skipif(not INFO.exists(), reason=f"real ScanNet sample not found at {SAMPLE} (set EON_REAL_DATA)")
+
+@pytest.fixture(scope="module")
+def info_file(real_sample) -> Path:
+    """The sample's info pkl; its folder holds scene0000_00.bin."""
+    return real_sample("scannet/scannet_infos.pkl")
 
 
-@needs_sample
-def test_sample_boxes_contain_points_after_axis_alignment():
-    scene = ScanNetMMDet3D(INFO)[0]
+def test_sample_boxes_contain_points_after_axis_alignment(info_file):
+    scene = ScanNetMMDet3D(info_file)[0]
     boxes = scene["gt", "boxes"]
     assert scene["points"].shape == (40684, 3) and scene["point_features"].shape == (40684, 3)
     assert boxes.shape == (27, 7) and (boxes[:, 6] == 0).all()
@@ -30,13 +29,12 @@ def test_sample_boxes_contain_points_after_axis_alignment():
     assert (counts > 0).all(), counts.tolist()
 
     # the same boxes on the raw (unaligned) points hold far fewer points: the alignment matters
-    raw = torch.from_numpy(read_points_bin(SAMPLE / "scene0000_00.bin", 6)[:, :3].copy())
+    raw = torch.from_numpy(read_points_bin(info_file.parent / "scene0000_00.bin", 6)[:, :3].copy())
     assert points_in_boxes(raw, boxes).sum() < 0.5 * counts.sum()
 
 
-@needs_sample
-def test_data_root_and_missing_point_file(tmp_path):
-    info = load_pickle(INFO)
+def test_data_root_and_missing_point_file(tmp_path, info_file):
+    info = load_pickle(info_file)
     info["data_list"][0]["lidar_points"]["lidar_path"] = "missing.bin"
     broken = tmp_path / "infos.pkl"
     broken.write_bytes(pickle.dumps(info))
@@ -44,7 +42,7 @@ def test_data_root_and_missing_point_file(tmp_path):
         ScanNetMMDet3D(broken)[0]
     # points found under <data_root>/points/ as mmdet3d lays them out
     (tmp_path / "points").mkdir()
-    (tmp_path / "points" / "missing.bin").write_bytes((SAMPLE / "scene0000_00.bin").read_bytes())
+    (tmp_path / "points" / "missing.bin").write_bytes((info_file.parent / "scene0000_00.bin").read_bytes())
     assert ScanNetMMDet3D(broken)[0]["gt", "boxes"].shape == (27, 7)
 
 

@@ -1,6 +1,5 @@
 """`eon show`: dataset detection and the rerun recording it writes (read back with RrdReader)."""
 
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -17,7 +16,6 @@ from eon.data.show import open_dataset, show
 from eon.data.sunrgbd import SunRGBDMMDet3D
 
 REPO = Path(__file__).resolve().parents[2]
-REAL = Path(os.environ.get("EON_REAL_DATA", REPO.parent / "shared" / "data" / "real"))
 
 
 def _columns(path: Path) -> dict[str, dict[str, list]]:
@@ -34,10 +32,8 @@ def _columns(path: Path) -> dict[str, dict[str, list]]:
     "relative, kind",
     [("scannet/scannet_infos.pkl", ScanNetMMDet3D), ("sunrgbd", SunRGBDMMDet3D), ("kitti", KittiDataset)],
 )
-def test_show_writes_points_and_class_named_boxes(tmp_path, relative, kind):
-    path = REAL / relative
-    if not path.exists():
-        pytest.skip(f"real sample {path} not found (set EON_REAL_DATA)")
+def test_show_writes_points_and_class_named_boxes(tmp_path, real_sample, relative, kind):
+    path = real_sample(relative)
     dataset = open_dataset(path)
     assert isinstance(dataset, kind)
     scene = dataset[0]

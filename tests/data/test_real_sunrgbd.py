@@ -14,15 +14,15 @@ from eon.data.scannet import read_points_bin
 from eon.data.sunrgbd import SUNRGBD_CLASSES, SunRGBDMMDet3D, SunRGBDVoteNet, boxes_to_votenet, votenet_to_boxes
 from eon.geometry.boxes import box_corners, points_in_boxes
 
-REAL = Path(os.environ.get("EON_REAL_DATA", Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"))
-SAMPLE = REAL / "sunrgbd"
-INFO = SAMPLE / "sunrgbd_000017_infos.pkl"
-needs_sample = pytest.mark.skipif(not INFO.exists(), reason=f"real SUN RGB-D sample not found at {SAMPLE} (set EON_REAL_DATA)")
+
+@pytest.fixture(scope="module")
+def info_file(real_sample) -> Path:
+    """The sample's info pkl; its folder holds 000017.bin."""
+    return real_sample("sunrgbd/sunrgbd_000017_infos.pkl")
 
 
-@needs_sample
-def test_sample_bed_and_night_stand_contain_points():
-    scene = SunRGBDMMDet3D(INFO)[0]
+def test_sample_bed_and_night_stand_contain_points(info_file):
+    scene = SunRGBDMMDet3D(info_file)[0]
     names = [SUNRGBD_CLASSES[i] for i in scene["gt", "labels"]]
     assert names == ["night_stand", "bed"]
     assert scene["points"].shape == (50000, 3) and scene["point_features"].shape == (50000, 3)
@@ -58,10 +58,9 @@ def test_votenet_rows_round_trip_and_heading_convention():
         assert np.abs(ours[k].numpy()[:, None] - theirs[None]).sum(-1).min(1).max() < 1e-9
 
 
-@needs_sample
-def test_votenet_folder_reads_the_same_scene(tmp_path):
-    reference = SunRGBDMMDet3D(INFO)[0]
-    pc = read_points_bin(SAMPLE / "000017.bin", 6)
+def test_votenet_folder_reads_the_same_scene(tmp_path, info_file):
+    reference = SunRGBDMMDet3D(info_file)[0]
+    pc = read_points_bin(info_file.parent / "000017.bin", 6)
     np.savez(tmp_path / "000017_pc.npz", pc=pc)
     rows = boxes_to_votenet(reference["gt", "boxes"].double().numpy(), reference["gt", "labels"].numpy())
     np.save(tmp_path / "000017_bbox.npy", rows)
@@ -103,8 +102,7 @@ def test_numpy_pickles_load_at_every_protocol_and_truncation_is_reported(tmp_pat
         load_pickle(cut)
 
 
-@needs_sample
-def test_real_info_pickles_load_with_the_restricted_unpickler():
-    info = load_pickle(INFO)
+def test_real_info_pickles_load_with_the_restricted_unpickler(info_file, real_sample):
+    info = load_pickle(info_file)
     assert info["metainfo"]["DATASET"] == "SUNRGBD" and int(info["data_list"][0]["images"]["CAM0"]["height"]) == 530
-    assert load_pickle(REAL / "scannet" / "scannet_infos.pkl")["metainfo"]["DATASET"] == "SCANNET"
+    assert load_pickle(real_sample("scannet/scannet_infos.pkl"))["metainfo"]["DATASET"] == "SCANNET"
