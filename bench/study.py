@@ -50,12 +50,21 @@ PAPER_SPEED = {"VoteNet": (85.3, "0.96M"), "EON-VoteNet": (92.8, "1.10M")}  # ms
 SECTIONS = ("main", "ion", "suspension", "bins", "objaug", "oracles", "nocs", "speed")
 
 
+REPORT_ONLY = False  # --report-only: tabulate finished runs, train nothing
+
+
+class NotRun(Exception):
+    pass
+
+
 def run(config_name: str, seed: int, epochs: int, out: Path) -> dict:
     """Train (or reuse) one run and return its evaluation on every eval split."""
     run_dir = out / f"{config_name}_s{seed}"
     result_file = run_dir / "study_eval.json"
     if result_file.is_file():
         return json.loads(result_file.read_text())
+    if REPORT_ONLY:
+        raise NotRun(f"{config_name} seed {seed}")
     config = load_experiment(config_name, [f"train.seed={seed}", f"train.epochs={epochs}"])
     tick = time.perf_counter()
     print(f"[study] training {config_name} seed {seed} ({epochs} epochs) in {run_dir}", flush=True)
@@ -176,39 +185,47 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=REPO / "runs" / "study")
     parser.add_argument("--results", type=Path, default=REPO / "docs" / "results.md")
     parser.add_argument("--outdoor-steps", type=int, default=0, help="also run the outdoor comparison (bench/study_outdoor.py)")
+    parser.add_argument("--report-only", action="store_true", help="write the tables from finished runs only")
     args = parser.parse_args(argv)
+    global REPORT_ONLY
+    REPORT_ONLY = args.report_only
     torch.set_num_threads(max(1, torch.get_num_threads()))
     parts = [HEADER.format(command=" ".join(["python bench/study.py", *(argv if argv is not None else sys.argv[1:])]),
                            epochs=args.epochs, seeds=args.seeds)]
+    def add(title, make):
+        try:
+            parts.append(make())
+        except NotRun as missing:
+            parts.append(f"## {title}\n\nNot run yet (missing: {missing}); run `python bench/study.py --sections ...` to train it.\n")
+
     if "main" in args.sections:
-        text, _ = section_main(args, args.out)
-        parts.append(text)
+        add("EON-VoteNet vs VoteNet (paper Table 1)", lambda: section_main(args, args.out)[0])
     if "ion" in args.sections:
-        parts.append(section_pairs("Suspension vs invariant pooling: ION (supplement)", "Same equivariant seeds; ION max-pools them instead of suspending.",
+        add("Suspension vs invariant pooling: ION (supplement)", lambda: section_pairs("Suspension vs invariant pooling: ION (supplement)", "Same equivariant seeds; ION max-pools them instead of suspending.",
                                    [("ION-VoteNet", "procedural_ion_votenet"), ("EON-VoteNet", "procedural_eon_votenet")], args, args.out,
                                    {"ION-VoteNet": (51.5, float("nan")), "EON-VoteNet": PAPER_MAP["EON-VoteNet"]}))
     if "suspension" in args.sections:
-        parts.append(section_pairs("Where to suspend (paper Table 4)", "PreEON suspends one backbone layer earlier; FullEON keeps equivariance through aggregation.",
+        add("Where to suspend (paper Table 4)", lambda: section_pairs("Where to suspend (paper Table 4)", "PreEON suspends one backbone layer earlier; FullEON keeps equivariance through aggregation.",
                                    [("PreEON-VoteNet", "procedural_pre_eon_votenet"), ("FullEON-VoteNet", "procedural_full_eon_votenet"),
                                     ("EON-VoteNet", "procedural_eon_votenet")], args, args.out, PAPER_MAP))
     if "bins" in args.sections:
-        parts.append(section_pairs("Number of orientation bins N (supplement figure)", "N = 1 is VoteNet's function plus a foreground head; the paper reports a peak at N = 4.",
+        add("Number of orientation bins N (supplement figure)", lambda: section_pairs("Number of orientation bins N (supplement figure)", "N = 1 is VoteNet's function plus a foreground head; the paper reports a peak at N = 4.",
                                    [(f"EON-VoteNet N={n}", f"procedural_eon_votenet_n{n}" if n != 4 else "procedural_eon_votenet") for n in (1, 2, 4, 6, 8)],
                                    args, args.out))
     if "objaug" in args.sections:
-        parts.append(section_pairs("Object-rotation augmentation (supplement)", "ObjAug turns each training object by up to 30 degrees about its own axis. Paper columns: with / without ObjAug (mAP@0.25).",
+        add("Object-rotation augmentation (supplement)", lambda: section_pairs("Object-rotation augmentation (supplement)", "ObjAug turns each training object by up to 30 degrees about its own axis. Paper columns: with / without ObjAug (mAP@0.25).",
                                    [("VoteNet + ObjAug", "procedural_votenet_objaug"), ("VoteNet", "procedural_votenet"),
                                     ("EON-VoteNet + ObjAug", "procedural_eon_votenet_objaug"), ("EON-VoteNet", "procedural_eon_votenet")],
                                    args, args.out, {"VoteNet + ObjAug": (PAPER_OBJAUG["VoteNet"][0], float("nan")),
                                                     "EON-VoteNet + ObjAug": (PAPER_OBJAUG["EON-VoteNet"][0], float("nan")),
                                                     "VoteNet": PAPER_MAP["VoteNet"], "EON-VoteNet": PAPER_MAP["EON-VoteNet"]}))
     if "oracles" in args.sections:
-        parts.append(section_pairs("Oracles (paper Table 5)", "Ground-truth orientation bins and/or foreground segmentation at training and test.",
+        add("Oracles (paper Table 5)", lambda: section_pairs("Oracles (paper Table 5)", "Ground-truth orientation bins and/or foreground segmentation at training and test.",
                                    [("Oracle (ori.)", "procedural_eon_votenet_oracle_orientation"), ("Oracle (seg.)", "procedural_eon_votenet_oracle_segmentation"),
                                     ("Oracle (ori. and seg.)", "procedural_eon_votenet_oracle_both"), ("EON-VoteNet", "procedural_eon_votenet")],
                                    args, args.out, PAPER_MAP))
     if "nocs" in args.sections:
-        parts.append(section_pairs("Category-level pose: VoteNet+NOCS (supplement)", "A NOCS head whose Procrustes pose replaces the heading.",
+        add("Category-level pose: VoteNet+NOCS (supplement)", lambda: section_pairs("Category-level pose: VoteNet+NOCS (supplement)", "A NOCS head whose Procrustes pose replaces the heading.",
                                    [("VoteNet+NOCS", "procedural_votenet_nocs"), ("VoteNet", "procedural_votenet")], args, args.out, PAPER_MAP))
     if "speed" in args.sections:
         parts.append(section_speed())
