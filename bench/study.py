@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -65,6 +66,15 @@ def run(config_name: str, seed: int, epochs: int, out: Path) -> dict:
         return json.loads(result_file.read_text())
     if REPORT_ONLY:
         raise NotRun(f"{config_name} seed {seed}")
+    # several study processes may share --out: one trains a run, the others wait for its result
+    run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        os.close(os.open(run_dir / ".study.lock", os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        print(f"[study] waiting for another process to finish {run_dir}", flush=True)
+        while not result_file.is_file():
+            time.sleep(10)
+        return json.loads(result_file.read_text())
     config = load_experiment(config_name, [f"train.seed={seed}", f"train.epochs={epochs}"])
     tick = time.perf_counter()
     print(f"[study] training {config_name} seed {seed} ({epochs} epochs) in {run_dir}", flush=True)
@@ -189,7 +199,6 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     global REPORT_ONLY
     REPORT_ONLY = args.report_only
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     parts = [HEADER.format(command=" ".join(["python bench/study.py", *(argv if argv is not None else sys.argv[1:])]),
                            epochs=args.epochs, seeds=args.seeds)]
     def add(title, make):
