@@ -75,7 +75,7 @@ def run(config_name: str, seed: int, epochs: int, out: Path) -> dict:
         while not result_file.is_file():
             time.sleep(10)
         return json.loads(result_file.read_text())
-    config = load_experiment(config_name, [f"train.seed={seed}", f"train.epochs={epochs}"])
+    config = load_experiment(config_name, budget_overrides(config_name, seed, epochs))
     tick = time.perf_counter()
     print(f"[study] training {config_name} seed {seed} ({epochs} epochs) in {run_dir}", flush=True)
     summary = train(config, run_dir, resume="auto")
@@ -85,6 +85,16 @@ def run(config_name: str, seed: int, epochs: int, out: Path) -> dict:
     results["_meta"] = {"steps": summary["step"], "train_seconds": seconds, "seed": seed, "epochs": epochs}
     result_file.write_text(json.dumps(results, indent=1))
     return results
+
+
+def budget_overrides(config_name: str, seed: int, epochs: int) -> list[str]:
+    """Seed and epochs, with the LR-decay epochs and BN-momentum step scaled to the new length."""
+    base = load_experiment(config_name).train
+    scale = epochs / base.epochs
+    decay = [max(1, round(e * scale)) for e in base.lr_decay_epochs]
+    step = max(1, round(base.bn_momentum_step * scale))
+    return [f"train.seed={seed}", f"train.epochs={epochs}", f"train.lr_decay_epochs={decay}",
+            f"train.bn_momentum_step={step}"]
 
 
 def pct(x) -> str:
