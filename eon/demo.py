@@ -1,7 +1,8 @@
 """`eon demo`: train EON-VoteNet and VoteNet on procedural rooms, evaluate both, compare.
 
 Both models use the same data, seeds, schedule and budget (configs/demo_eon_votenet.yaml and
-configs/demo_votenet.yaml differ only in the detector). The demo trains each, evaluates both on
+configs/demo_votenet.yaml differ only in the detector). The demo trains both at once (one process
+and one thread each), evaluates both on
 the validation rooms and on the "unusual" split (objects at orientations unusual for the layout),
 prints the paper-style tables side by side, checks the equivariance contract of both trained
 models, and writes ``demo.rrd``: a rerun recording of one validation room with the ground truth
@@ -11,6 +12,10 @@ and both models' detections (open it with ``rerun runs/demo/demo.rrd``).
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+import threading
 import time
 from pathlib import Path
 
@@ -18,24 +23,22 @@ import torch
 
 from eon.eval.indoor import format_methods_table
 from eon.experiment import class_names, load_experiment
-from eon.pipeline import evaluate, eval_datasets, load_detector, train, write_json
+from eon.pipeline import evaluate, eval_datasets, load_detector, write_json
+from eon.train.checkpoint import load_checkpoint
 
 DEMO_CONFIGS = {"VoteNet": "demo_votenet", "EON-VoteNet": "demo_eon_votenet"}
 
 
 def run_demo(out_dir: str | Path = "runs/demo", quick: bool = False) -> dict:
     out_dir = Path(out_dir)
-    overrides = ["train.epochs=1", "data.procedural.num_train_scenes=16", "data.procedural.num_val_scenes=4"] if quick else []
+    overrides = ["train.epochs=1", "data.procedural.num_train_scenes=8", "data.procedural.num_val_scenes=2"] if quick else []
     results, detectors, configs = {}, {}, {}
     started = time.perf_counter()
+    train_in_parallel(out_dir, overrides)
+    print(f"== both trained in {time.perf_counter() - started:.0f} s; evaluating", flush=True)
     for method, name in DEMO_CONFIGS.items():
         config = load_experiment(name, overrides)
-        run_dir = out_dir / name
-        print(f"== training {method} ({config.name}) in {run_dir}", flush=True)
-        tick = time.perf_counter()
-        summary = train(config, run_dir, resume="auto")
-        print(f"   {summary['step']} steps in {time.perf_counter() - tick:.0f} s", flush=True)
-        detector = load_detector(config, summary["checkpoint"])
+        detector = load_detector(config, out_dir / name / "checkpoints" / "last.pt")
         results[method] = {split: evaluate(detector, ds, config) for split, ds in eval_datasets(config).items()}
         detectors[method], configs[method] = detector, config
 
@@ -49,6 +52,10 @@ def run_demo(out_dir: str | Path = "runs/demo", quick: bool = False) -> dict:
             report.append("")
     headline = _headline(results, configs["EON-VoteNet"].data.eval_splits)
     report.append(headline)
+    steps = {m: load_checkpoint(out_dir / n / "checkpoints" / "last.pt")["step"] for m, n in DEMO_CONFIGS.items()}
+    report.append(
+        f"budget: {steps['EON-VoteNet']} optimizer steps each (batch {configs['EON-VoteNet'].train.batch_size}); a few CPU "
+        "minutes are far from convergence, so absolute mAP is low - docs/results.md has longer budgets.")
     report.append(_equivariance_lines(detectors, configs))
     text = "\n".join(report)
     print(text)
@@ -58,6 +65,38 @@ def run_demo(out_dir: str | Path = "runs/demo", quick: bool = False) -> dict:
     (out_dir / "summary.txt").write_text(text + "\n")
     print(f"demo finished in {time.perf_counter() - started:.0f} s; results in {out_dir}")
     return results
+
+
+def train_in_parallel(out_dir: Path, overrides: list[str]) -> None:
+    """Train both demo models at once, one process and one thread each (on a 2-core machine this
+    is much faster than two sequential runs with two threads each, whose small ops contend).
+    Each process's progress lines are printed with the method's name in front."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    processes = {}
+    for method, name in DEMO_CONFIGS.items():
+        command = [sys.executable, "-m", "eon.cli", "train", name, "--out", str(out_dir / name), "--resume", *overrides]
+        print(f"== training {method}: {' '.join(command[1:])}", flush=True)
+        processes[method] = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                             text=True, bufsize=1)
+    readers = [threading.Thread(target=_relay, args=(method, p), daemon=True) for method, p in processes.items()]
+    for reader in readers:
+        reader.start()
+    try:
+        codes = {method: p.wait() for method, p in processes.items()}
+    except KeyboardInterrupt:
+        for p in processes.values():
+            p.terminate()  # each trainer writes its last checkpoint; `eon demo` again resumes
+        raise
+    for reader in readers:
+        reader.join(timeout=5)
+    failed = [m for m, code in codes.items() if code != 0]
+    if failed:
+        raise RuntimeError(f"training failed for {', '.join(failed)} (see the lines above)")
+
+
+def _relay(method: str, process: subprocess.Popen) -> None:
+    for line in process.stdout:
+        print(f"[{method}] {line.rstrip()}", flush=True)
 
 
 def _headline(results: dict, splits) -> str:
