@@ -88,9 +88,8 @@ class DetectorConfig:
             raise ValueError("aggregation_radius must be > 0 and aggregation_samples >= 1")
         if not 0.0 <= self.conf_threshold < 1.0 or not 0.0 < self.nms_iou <= 1.0:
             raise ValueError("conf_threshold must be in [0, 1) and nms_iou in (0, 1]")
-        uses_suspension = self.detector in ("eon_votenet", "pre_eon_votenet", "full_eon_votenet")
-        if (self.oracle_orientation or self.oracle_segmentation) and not uses_suspension:
-            raise ValueError(f"oracles need a detector with suspension, not {self.detector!r}")
+        if (self.oracle_orientation or self.oracle_segmentation) and self.detector != "eon_votenet":
+            raise ValueError(f"oracles need a detector with suspension (eon_votenet), not {self.detector!r}")
 
     @property
     def seed_channels(self) -> int:

@@ -72,8 +72,6 @@ def build_detector(config: DetectorConfig, mean_sizes: Tensor) -> TensorDictSequ
     mean_sizes = torch.as_tensor(mean_sizes, dtype=torch.float32)
     if mean_sizes.shape != (config.num_classes, 3):
         raise ValueError(f"mean_sizes must be [{config.num_classes},3] (one row per class), got {list(mean_sizes.shape)}")
-    if (config.oracle_orientation or config.oracle_segmentation) and config.detector != "eon_votenet":
-        raise ValueError(f"oracles are implemented for eon_votenet only, not {config.detector!r}")
     n = config.num_rotations
     channels = config.seed_channels
     box_coder = BoxCoder(config.num_heading_bins, mean_sizes)

@@ -269,8 +269,8 @@ def test_undetermined_fit_keeps_the_heading():
 
 
 def test_new_detectors_reject_oracles_and_short_backbones():
-    with pytest.raises(ValueError, match="oracles are implemented for eon_votenet only"):
-        build_detector(tiny_config(detector="pre_eon_votenet", oracle_orientation=True), PROCEDURAL_MEAN_SIZES)
+    with pytest.raises(ValueError, match=r"oracles need a detector with suspension \(eon_votenet\)"):
+        tiny_config(detector="pre_eon_votenet", oracle_orientation=True)
     config = tiny_config(detector="pre_eon_votenet")
     config = replace(config, kpconv=replace(TINY_KPCONV, num_seeds=64))
     with pytest.raises(ValueError, match="at least one FP layer"):
