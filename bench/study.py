@@ -26,7 +26,6 @@ import torch
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from eon.data.classes import SCAN2CAD_CLASSES  # noqa: E402
 from eon.experiment import build_model, load_experiment  # noqa: E402
 from eon.pipeline import evaluate, eval_datasets, load_detector, train  # noqa: E402
 

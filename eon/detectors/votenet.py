@@ -41,13 +41,9 @@ from eon.modules import (
     VoteAggregation,
     Voting,
 )
-from eon.modules.full_eon import (
-    EquivariantAggregation,
-    EquivariantVoting,
-    RegionOrientationLoss,
-    RegionSuspension,
-)
-from eon.modules.nocs import NocsHead, NocsLoss
+from eon.losses.ablations import NocsLoss, RegionOrientationLoss
+from eon.modules.full_eon import EquivariantAggregation, EquivariantVoting, RegionSuspension
+from eon.modules.nocs import NocsHead
 from eon.modules.pre_suspension import PreSeedExtraction, PreSuspension, plain_last_layer
 from eon.nn.backbones import KPConvBackbone, PointNet2Backbone
 

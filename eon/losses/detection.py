@@ -30,6 +30,19 @@ from eon.geometry.group import TWO_PI, wrap_angle
 from eon.modules.suspension import seed_labels
 
 
+def assign_regions(
+    region_xyz: Tensor, gt_boxes: Tensor, gt_mask: Tensor, near_threshold: float
+) -> tuple[Tensor, Tensor, Tensor]:
+    """VoteNet's proposal assignment: (index long [B,R] of the nearest valid gt centre, positive
+    bool [B,R]: that centre is closer than ``near_threshold``, the distance [B,R] to it)."""
+    if gt_boxes.shape[1] == 0:
+        zeros = torch.zeros(region_xyz.shape[:2], dtype=torch.long, device=region_xyz.device)
+        return zeros, zeros.bool(), torch.full(region_xyz.shape[:2], math.inf, device=region_xyz.device)
+    far = torch.where(gt_mask, 0.0, 1e6).unsqueeze(1)  # padded gt pushed far away
+    nearest, assignment = (torch.cdist(region_xyz, gt_boxes[..., :3]) + far).min(dim=-1)
+    return assignment, nearest < near_threshold, nearest
+
+
 def _masked_mean(values: Tensor, mask: Tensor) -> Tensor:
     mask = mask.to(values.dtype)
     return (values * mask).sum() / (mask.sum() + 1e-6)
@@ -83,10 +96,8 @@ class VoteNetLoss(TensorDictModuleBase):
         # proposal -> nearest gt centre (padded gt pushed far away)
         region_xyz = td["region", "xyz"]
         gt_centre = gt_boxes[..., :3]
-        far = torch.where(gt_mask, 0.0, 1e6).unsqueeze(1)  # [B,1,K]
-        region_dist = torch.cdist(region_xyz, gt_centre) + far  # [B,R,K]
-        nearest, assignment = region_dist.min(dim=-1)
-        positive = nearest < self.near_threshold
+        far = torch.where(gt_mask, 0.0, 1e6).unsqueeze(1)  # [B,1,K] padded gt pushed far away
+        assignment, positive, nearest = assign_regions(region_xyz, gt_boxes, gt_mask, self.near_threshold)
         counted = positive | (nearest > self.far_threshold)
         objectness = F.cross_entropy(
             td["proposal", "objectness_logits"].transpose(1, 2), positive.long(),

@@ -11,22 +11,20 @@ At the proposal an orientation head scores every branch of the region feature; h
 (uniform weights over exact ties, `orientation_weights`) and the invariant feature is f(h~).
 
 Training: there are no seed heads; the region orientation is supervised by
-`RegionOrientationLoss`, the symmetry-aware cross-entropy of EON's seed loss applied to regions
+`eon.losses.ablations.RegionOrientationLoss`, the symmetry-aware cross-entropy of EON's seed loss applied to regions
 with the bin of their assigned gt box (positives: region centre within ``near_threshold`` of the
 nearest gt centre, VoteNet's assignment).
 """
 
 from __future__ import annotations
 
-import math
 from typing import Literal
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
 
-from eon.data.labels import equivalent_bins
 from eon.geometry.group import group_matrices
 from eon.modules.aggregation import check_sampling, group_regions
 from eon.modules.suspension import orientation_weights
@@ -163,42 +161,3 @@ class RegionSuspension(TensorDictModuleBase):
         td.set(("region", "orientation"), tie_break_orientation(weights, direction))
         td.set(("region", "features"), (features_eqv * weights.unsqueeze(-2)).sum(dim=-1))
         return td
-
-
-def assign_regions(region_xyz: Tensor, gt_boxes: Tensor, gt_mask: Tensor, near_threshold: float) -> tuple[Tensor, Tensor]:
-    """VoteNet's proposal assignment: (index long [B,R] of the nearest valid gt centre, positive
-    bool [B,R]: that centre is closer than ``near_threshold``)."""
-    if gt_boxes.shape[1] == 0:
-        zeros = torch.zeros(region_xyz.shape[:2], dtype=torch.long, device=region_xyz.device)
-        return zeros, zeros.bool()
-    far = torch.where(gt_mask, 0.0, 1e6).unsqueeze(1)  # padded gt pushed far away
-    nearest, assignment = (torch.cdist(region_xyz, gt_boxes[..., :3]) + far).min(dim=-1)
-    return assignment, nearest < near_threshold
-
-
-class RegionOrientationLoss(TensorDictModuleBase):
-    """("loss", "region_orientation"): symmetry-aware orientation CE of positive regions (minimum
-    over the bins equivalent under the assigned object's symmetry)."""
-
-    def __init__(self, num_rotations: int, near_threshold: float = 0.3):
-        super().__init__()
-        self.num_rotations = num_rotations
-        self.near_threshold = near_threshold
-        self.in_keys = [("region", "xyz"), ("region", "orientation_logits"),
-                        ("gt", "boxes"), ("gt", "symmetry"), ("gt", "mask")]
-        self.out_keys = [("loss", "region_orientation")]
-
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        logits = td["region", "orientation_logits"]
-        gt_boxes = td["gt", "boxes"]
-        assignment, positive = assign_regions(td["region", "xyz"], gt_boxes, td["gt", "mask"], self.near_threshold)
-        if gt_boxes.shape[1] == 0:
-            loss = logits.sum() * 0.0
-        else:
-            yaw = torch.gather(gt_boxes[..., 6], 1, assignment)
-            symmetry = torch.gather(td["gt", "symmetry"], 1, assignment)
-            allowed = equivalent_bins(yaw, symmetry, self.num_rotations)
-            best = torch.log_softmax(logits, dim=-1).masked_fill(~allowed, -math.inf).amax(dim=-1)
-            best = torch.where(positive, best, torch.zeros_like(best))
-            loss = -best.sum() / (positive.sum() + 1e-6)
-        return TensorDict({"loss": {"region_orientation": loss}}, batch_size=[])

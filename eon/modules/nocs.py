@@ -11,13 +11,11 @@ it replaces the box heading. Not equivariant: the head sees scene-frame offsets.
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
 
-from eon.geometry.boxes import points_to_box_frame
 from eon.geometry.group import wrap_angle
-from eon.modules.full_eon import assign_regions
 from eon.nn.mlp import SharedMLP
 from eon.ops import gather
 
@@ -39,13 +37,13 @@ def procrustes_yaw(source: Tensor, target: Tensor, weight: Tensor) -> tuple[Tens
     return wrap_angle(torch.atan2(sin_term, cos_term)), torch.hypot(sin_term, cos_term)
 
 
-def _member_offsets(td: TensorDictBase) -> tuple[Tensor, Tensor]:
+def member_offsets(td: TensorDictBase) -> tuple[Tensor, Tensor]:
     """(members' seed points [B,R,k,3], offsets to the region centre [B,R,k,3])."""
     member_xyz = gather(td["seed", "xyz"], td["region", "members"])
     return member_xyz, member_xyz - td["region", "xyz"].unsqueeze(2)
 
 
-def _valid_members(td: TensorDictBase) -> Tensor:
+def valid_members(td: TensorDictBase) -> Tensor:
     count = td["region", "member_count"]
     return torch.arange(td["region", "members"].shape[-1], device=count.device) < count.unsqueeze(-1)
 
@@ -68,14 +66,14 @@ class NocsHead(TensorDictModuleBase):
         self.out_keys = [("proposal", "nocs"), ("proposal", "nocs_yaw"), ("proposal", "box_yaw"), ("proposal", "boxes")]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        _, offsets = _member_offsets(td)
+        _, offsets = member_offsets(td)
         features = td["region", "features"]
         expanded = features.unsqueeze(2).expand(-1, -1, offsets.shape[2], -1)
         nocs = self.mlp(torch.cat([expanded, offsets], dim=-1))  # [B,R,k,3]
 
         boxes = td["proposal", "boxes"]
         object_frame = nocs.detach() * boxes[..., None, 3:6].detach()
-        yaw, strength = procrustes_yaw(object_frame, offsets.detach(), _valid_members(td))
+        yaw, strength = procrustes_yaw(object_frame, offsets.detach(), valid_members(td))
         determined = strength > self.min_strength
         refined = torch.cat([boxes[..., :6], torch.where(determined, yaw, boxes[..., 6]).unsqueeze(-1)], dim=-1)
         td.set(("proposal", "nocs"), nocs)
@@ -83,40 +81,3 @@ class NocsHead(TensorDictModuleBase):
         td.set(("proposal", "box_yaw"), boxes[..., 6])
         td.set(("proposal", "boxes"), refined)
         return td
-
-
-def nocs_targets(td: TensorDictBase, near_threshold: float) -> tuple[Tensor, Tensor]:
-    """(NOCS targets [B,R,k,3], mask bool [B,R,k]): each member's coordinates in the box frame of
-    its region's assigned gt object divided by the box size; the mask keeps valid members of
-    positive regions that lie on that object (``instance`` of their seed point)."""
-    gt_boxes = td["gt", "boxes"]
-    assignment, positive = assign_regions(td["region", "xyz"], gt_boxes, td["gt", "mask"], near_threshold)
-    member_xyz, _ = _member_offsets(td)
-    batch, regions, k, _ = member_xyz.shape
-    if gt_boxes.shape[1] == 0:
-        return torch.zeros_like(member_xyz), torch.zeros((batch, regions, k), dtype=torch.bool, device=member_xyz.device)
-    seed_instance = torch.gather(td["instance"], 1, td["seed", "index"])  # [B,S]
-    on_object = gather(seed_instance, td["region", "members"]) == assignment.unsqueeze(-1)
-    mask = _valid_members(td) & positive.unsqueeze(-1) & on_object
-    assigned = torch.gather(gt_boxes, 1, assignment.unsqueeze(-1).expand(-1, -1, 7))  # [B,R,7]
-    local = points_to_box_frame(member_xyz.reshape(batch * regions, k, 3), assigned.reshape(batch * regions, 1, 7))
-    targets = local.reshape(batch, regions, k, 3) / assigned[..., None, 3:6]
-    return targets, mask
-
-
-class NocsLoss(TensorDictModuleBase):
-    """("loss", "nocs"): L1 between predicted and target NOCS (summed over xyz), mean over the
-    members of positive regions that lie on the assigned object."""
-
-    def __init__(self, near_threshold: float = 0.3):
-        super().__init__()
-        self.near_threshold = near_threshold
-        self.in_keys = [("region", "xyz"), ("region", "members"), ("region", "member_count"), ("seed", "xyz"),
-                        ("seed", "index"), "instance", ("gt", "boxes"), ("gt", "mask"), ("proposal", "nocs")]
-        self.out_keys = [("loss", "nocs")]
-
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        targets, mask = nocs_targets(td, self.near_threshold)
-        error = (td["proposal", "nocs"] - targets).abs().sum(dim=-1)
-        loss = (error * mask).sum() / (mask.sum() + 1e-6)
-        return TensorDict({"loss": {"nocs": loss}}, batch_size=[])

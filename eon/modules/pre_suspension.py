@@ -23,7 +23,7 @@ from typing import Literal
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torch import Tensor, nn
+from torch import nn
 
 from eon.geometry.group import rotate_points_by_element
 from eon.modules.suspension import OrientationHeads, orientation_weights, suspend

@@ -8,7 +8,6 @@ With orientation 0 everywhere (VoteNet, ION) this is VoteNet's voting module unc
 
 from __future__ import annotations
 
-import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn

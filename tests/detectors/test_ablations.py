@@ -14,8 +14,9 @@ from eon.data.procedural import ProceduralIndoor
 from eon.data.transforms import Compose, HeightFeature, ResamplePoints
 from eon.detectors import LossConfig, build_backbone, build_detector, build_loss
 from eon.geometry.group import rotate_points_by_element, rotate_points_yaw
-from eon.modules.full_eon import RegionOrientationLoss, tie_break_orientation
-from eon.modules.nocs import NocsHead, NocsLoss, nocs_targets, procrustes_yaw
+from eon.losses.ablations import NocsLoss, RegionOrientationLoss, nocs_targets
+from eon.modules.full_eon import tie_break_orientation
+from eon.modules.nocs import NocsHead, procrustes_yaw
 from eon.modules.pre_suspension import ObjectFramePropagation
 from eon.nn.backbones import count_parameters
 from eon.ops import knn

@@ -17,7 +17,6 @@ pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
 from eon.telemetry import Telemetry, TelemetryConfig  # noqa: E402
-from eon.telemetry.config import zenoh_config  # noqa: E402
 from services.monitor import Monitor, main, parse_key  # noqa: E402
 
 CLASSES = ["chair", "table", "sofa"]
