@@ -18,7 +18,7 @@ from eon.eval.indoor import IndoorEvaluator, format_table
 from eon.eval.kitti import KittiEvaluator, format_kitti_table, gt_frame_from_annotations
 from eon.experiment import OUTDOOR_DATASETS, ExperimentConfig, build_dataset, build_model, class_names, config_dict
 from eon.train.checkpoint import CheckpointError, load_checkpoint
-from eon.train.trainer import SeededScenes, Trainer, resolve_device
+from eon.train.trainer import SeededScenes, Trainer, resolve_device, seed_everything
 
 
 def make_collate(max_objects: int):
@@ -133,7 +133,9 @@ def evaluate_splits(detector, config: ExperimentConfig, device=None) -> dict:
 
 def train(config: ExperimentConfig, run_dir, resume=False, max_steps: int | None = None, telemetry=None) -> dict:
     """Train the experiment's detector in ``run_dir``; evaluates on the eval splits at the end
-    (and every ``eval.every_epochs`` epochs). Returns the trainer's summary plus ``eval``."""
+    (and every ``eval.every_epochs`` epochs). Returns the trainer's summary plus ``eval``.
+    The initial weights are drawn from ``train.seed``, so two runs of a config are the same run."""
+    seed_everything(config.train.seed)
     detector, loss = build_model(config)
     train_set = build_dataset(config.data, "train", train=True)
     datasets = eval_datasets(config)
@@ -222,7 +224,8 @@ def kitti_summary(results: dict) -> dict:
 
 
 def load_detector(config: ExperimentConfig, checkpoint: str | Path | None, device="cpu"):
-    """The experiment's detector, with weights from ``checkpoint`` (or random when None)."""
+    """The experiment's detector, with weights from ``checkpoint`` (or drawn from ``train.seed``)."""
+    seed_everything(config.train.seed)
     detector, _ = build_model(config)
     if checkpoint is not None:
         state = load_checkpoint(checkpoint, map_location="cpu")

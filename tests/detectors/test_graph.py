@@ -131,3 +131,15 @@ def test_bad_configs_are_clear():
         tiny_config(detector="votenet", num_rotations=1, oracle_orientation=True)
     with pytest.raises(ValueError, match="mean_sizes"):
         build_detector(tiny_config(), torch.ones(3, 3))
+
+
+def test_a_config_builds_the_same_initial_weights_every_time():
+    from eon.experiment import load_experiment
+    from eon.pipeline import load_detector
+    from tests.detectors.tiny import TINY_OVERRIDES
+
+    config = load_experiment("procedural_eon_votenet", TINY_OVERRIDES)
+    a, b = load_detector(config, None).state_dict(), load_detector(config, None).state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    other = load_detector(load_experiment("procedural_eon_votenet", [*TINY_OVERRIDES, "train.seed=1"]), None).state_dict()
+    assert not all(torch.equal(a[k], other[k]) for k in a)
