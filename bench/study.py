@@ -141,11 +141,27 @@ def section_main(args, out) -> str:
         rows += [map_row(f"{m} (ours, {split})", r, split) for m, r in runs.items()]
     rows += [[f"{m} (paper)", f"{PAPER_MAP[m][0]:.1f}", f"{PAPER_MAP[m][1]:.1f}"] for m in ("VoteNet", "EON-VoteNet")]
     lines += [table(["Method", "mAP@0.25", "mAP@0.5"], rows), ""]
+    lines += [section_contract(args, out), ""]
     meta = runs["EON-VoteNet"][0]["_meta"], runs["VoteNet"][0]["_meta"]
     lines.append(f"Budget per run: {meta[0]['steps']} steps (batch 8); training time EON-VoteNet "
                  f"{meta[0]['train_seconds']:.0f} s, VoteNet {meta[1]['train_seconds']:.0f} s (seed {args.seeds[0]}).")
     lines.append("")
     return "\n".join(lines), runs
+
+
+def section_contract(args, out) -> str:
+    """The trained models' equivariance (scene rotated by C_4) and object-level figure (one object
+    turned in place by non-group angles: mean relative change of its predicted box size)."""
+    from eon.verify import probe_batch, verify
+
+    rows = []
+    for method, name in (("VoteNet", "procedural_votenet"), ("EON-VoteNet", "procedural_eon_votenet")):
+        config = load_experiment(name)
+        checkpoint = out / f"{name}_s{args.seeds[0]}" / "checkpoints" / "last.pt"
+        report = verify(load_detector(config, checkpoint), probe_batch(config, 2), 4)
+        rows.append([method, f"{report.worst:.1e}", "yes" if report.passed else "no", f"{100 * report.object_size_change:.1f}%"])
+    header = ["Method (trained, seed %d)" % args.seeds[0], "worst deviation under C_4", "exact", "box-size change, object turned in place"]
+    return table(header, rows)
 
 
 def section_pairs(title: str, note: str, pairs, args, out, paper=None) -> str:
