@@ -9,6 +9,11 @@ re-running the script only trains what is missing; ``--sections`` picks what to 
 
     python bench/study.py                       # everything, 3 seeds for the main comparison
     python bench/study.py --sections main --seeds 0 1 2 --epochs 6
+    python bench/study.py --report-only         # rebuild docs/results.md from finished runs
+
+Several study processes may share one ``--out`` (one core each: ``OMP_NUM_THREADS=1``); a run
+being trained by one is waited for by the others (``<run>/.study.lock``; delete a lock left by a
+killed process to train that run again).
 """
 
 from __future__ import annotations
