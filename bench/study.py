@@ -32,7 +32,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from eon.experiment import build_model, load_experiment  # noqa: E402
-from eon.pipeline import evaluate, eval_datasets, load_detector, train  # noqa: E402
+from eon.pipeline import evaluate_splits, load_detector, train  # noqa: E402
 
 # The paper's numbers (ScanNetV2 val, Scan2CAD labels), from its tables.
 PAPER_TABLE1 = {  # AP@0.25 per class, paper's column order
@@ -85,7 +85,7 @@ def run(config_name: str, seed: int, epochs: int, out: Path) -> dict:
     summary = train(config, run_dir, resume="auto")
     seconds = time.perf_counter() - tick
     detector = load_detector(config, summary["checkpoint"])
-    results = {split: evaluate(detector, ds, config) for split, ds in eval_datasets(config).items()}
+    results = evaluate_splits(detector, config)
     results["_meta"] = {"steps": summary["step"], "train_seconds": seconds, "seed": seed, "epochs": epochs}
     result_file.write_text(json.dumps(results, indent=1))
     return results

@@ -11,10 +11,6 @@ import sys
 from pathlib import Path
 
 
-class UserError(Exception):
-    """A problem with the user's input, printed as one line."""
-
-
 def _experiment(args):
     from eon.experiment import load_experiment
 
@@ -227,16 +223,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     if extra:
         args.overrides = list(args.overrides) + extra
-    from eon.config import ConfigError
-    from eon.train.checkpoint import CheckpointError
-
     try:
         return int(args.func(args) or 0)
-    except (UserError, ConfigError, CheckpointError, FileNotFoundError) as err:
-        print(f"eon {args.command}: error: {err}", file=sys.stderr)
-        return 2
-    except ValueError as err:
-        # library input validation (bad shapes, NaN points, malformed files) raises ValueError
+    except (ValueError, FileNotFoundError) as err:
+        # user-fixable input: configs (ConfigError), checkpoints (CheckpointError), files, shapes,
+        # NaN points — every library validation error is a ValueError naming the problem
         print(f"eon {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -11,7 +11,6 @@ and both models' detections (open it with ``rerun runs/demo/demo.rrd``).
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -23,7 +22,7 @@ import torch
 
 from eon.eval.indoor import format_methods_table
 from eon.experiment import class_names, load_experiment
-from eon.pipeline import evaluate, eval_datasets, load_detector, write_json
+from eon.pipeline import eval_datasets, evaluate_splits, load_detector, write_json
 from eon.train.checkpoint import load_checkpoint
 
 DEMO_CONFIGS = {"VoteNet": "demo_votenet", "EON-VoteNet": "demo_eon_votenet"}
@@ -39,7 +38,7 @@ def run_demo(out_dir: str | Path = "runs/demo", quick: bool = False) -> dict:
     for method, name in DEMO_CONFIGS.items():
         config = load_experiment(name, overrides)
         detector = load_detector(config, out_dir / name / "checkpoints" / "last.pt")
-        results[method] = {split: evaluate(detector, ds, config) for split, ds in eval_datasets(config).items()}
+        results[method] = evaluate_splits(detector, config)
         detectors[method], configs[method] = detector, config
 
     names = class_names(configs["EON-VoteNet"].data)
@@ -156,7 +155,3 @@ def write_recording(path: Path, detectors: dict, config) -> Path:
     recording.flush()
     recording.disconnect()
     return path
-
-
-def load_results(out_dir: str | Path) -> dict:
-    return json.loads((Path(out_dir) / "results.json").read_text())
