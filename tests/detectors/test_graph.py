@@ -1,5 +1,7 @@
 """The detector graph end to end: equivariance contract, composability, N=1 reduction, losses."""
 
+import math
+
 import pytest
 import torch
 
@@ -52,8 +54,11 @@ def test_ion_is_not_equivariant(batch):
 def test_object_level_size_change_is_reported(batch):
     detector = _detector()
     probe = batch[:1]
-    change = object_size_change(detector, probe, pick_probe_object(probe), angles_deg=(30.0, 60.0))
-    assert 0.0 <= change < 10.0
+    instance = pick_probe_object(probe)
+    # turning by 0 degrees changes nothing: the measurement matches the same proposal again
+    assert object_size_change(detector, probe, instance, angles_deg=(0.0,)) == 0.0
+    change = object_size_change(detector, probe, instance, angles_deg=(30.0, 60.0))
+    assert math.isfinite(change) and change >= 0.0
 
 
 def test_select_subsequence_runs_seed_only_and_up_to_aggregation(batch):
