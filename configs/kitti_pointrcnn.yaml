@@ -12,12 +12,13 @@ model:
   num_rotations: 1
   num_classes: 3              # Car, Pedestrian, Cyclist
   input_features: 1
-  pointnet2:                  # OpenPCDet's PointRCNN backbone (one radius per SA layer), FP back to SA1
+  pointnet2:                  # OpenPCDet's PointRCNN backbone: two scales per SA layer, FP back to every point
     npoints: [4096, 1024, 256, 64]
-    radii: [0.5, 1.0, 2.0, 4.0]
-    nsamples: [32, 32, 32, 32]
-    sa_channels: [[32, 32, 64], [64, 64, 128], [128, 196, 256], [256, 256, 512]]
-    fp_channels: [[512, 512], [256, 256], [128, 128]]
+    radii: [[0.1, 0.5], [0.5, 1.0], [1.0, 2.0], [2.0, 4.0]]
+    nsamples: [[16, 32], [16, 32], [16, 32], [16, 32]]
+    sa_channels: [[[16, 16, 32], [32, 32, 64]], [[64, 64, 128], [64, 96, 128]],
+                  [[128, 196, 256], [128, 196, 256]], [[256, 256, 512], [256, 384, 512]]]
+    fp_channels: [[512, 512], [512, 512], [256, 256], [128, 128]]
   loc_scope: 3.0
   loc_bin_size: 0.5
   num_heading_bins: 12

@@ -12,12 +12,12 @@ model:
   num_rotations: 4
   num_classes: 3
   input_features: 1
-  pointnet2:
+  pointnet2:                  # PointRCNN's layout shrunk: two scales per SA layer, FP back to every point
     npoints: [1024, 256, 64, 16]
-    radii: [0.8, 1.6, 3.2, 6.4]
-    nsamples: [16, 16, 16, 8]
-    sa_channels: [[16, 32], [32, 64], [64, 64], [64, 128]]
-    fp_channels: [[64], [64], [32]]
+    radii: [[0.4, 0.8], [0.8, 1.6], [1.6, 3.2], [3.2, 6.4]]
+    nsamples: [[8, 16], [8, 16], [8, 16], [8, 8]]
+    sa_channels: [[[16], [16, 32]], [[32], [32, 64]], [[64], [64, 64]], [[64], [64, 128]]]
+    fp_channels: [[64], [64], [32], [32]]
   seed_head_channels: [32]
   point_head_channels: [64]
   num_candidates: 256

@@ -22,7 +22,9 @@ from torch import Tensor, nn
 
 from eon.nn.group_conv import GroupMixBlock
 from eon.nn.kpconv import EquivariantKPConv
-from eon.nn.pointnet2 import EquivariantFeaturePropagation, EquivariantSetAbstraction, sample_and_group
+from eon.nn.pointnet2 import (
+    EquivariantFeaturePropagation, EquivariantSetAbstraction, MultiScaleSetAbstraction, sample_and_group,
+)
 from eon.ops import ball_query, gather, three_interpolate
 
 
@@ -243,8 +245,13 @@ class PointNet2Backbone(_PointBackbone):
     """VoteNet's PointNet++ backbone: SA1-SA4 then FP layers back up (defaults: seeds 1024 x 256).
 
     ``sa_channels[i]`` is SA i's MLP, ``fp_channels[j]`` FP j's MLP; FP j goes from level
-    L - j to level L - j - 1 with that level's SA features as skip connection. ``activation`` (default ReLU) is one
-    module instance shared by every layer, so it should be stateless.
+    L - j to level L - j - 1 with that level's SA features as skip connection. With as many FP
+    layers as SA layers the last one reaches the input points (PointRCNN: a feature for every
+    point; its skip is the input features). A layer with several scales (multi-scale grouping,
+    PointRCNN's backbone) gives a sequence for ``radii[i]`` and ``nsamples[i]`` and one MLP per
+    scale in ``sa_channels[i]``; its output is the scales' features concatenated.
+    ``activation`` (default ReLU) is one module instance shared by every layer, so it should be
+    stateless.
     """
 
     def __init__(
@@ -252,26 +259,28 @@ class PointNet2Backbone(_PointBackbone):
         in_channels: int,
         num_rotations: int = 1,
         npoints: Sequence[int] = (2048, 1024, 512, 256),
-        radii: Sequence[float] = (0.2, 0.4, 0.8, 1.2),
-        nsamples: Sequence[int] = (64, 32, 16, 16),
-        sa_channels: Sequence[Sequence[int]] = ((64, 64, 128), (128, 128, 256), (128, 128, 256), (128, 128, 256)),
+        radii: Sequence[float | Sequence[float]] = (0.2, 0.4, 0.8, 1.2),
+        nsamples: Sequence[int | Sequence[int]] = (64, 32, 16, 16),
+        sa_channels: Sequence[Sequence[int] | Sequence[Sequence[int]]] = (
+            (64, 64, 128), (128, 128, 256), (128, 128, 256), (128, 128, 256)),
         fp_channels: Sequence[Sequence[int]] = ((256, 256), (256, 256)),
         normalize_xyz: bool = True,
         activation: nn.Module | None = None,
     ):
         super().__init__(in_channels, num_rotations)
         _check_lengths(npoints=npoints, radii=radii, nsamples=nsamples, sa_channels=sa_channels)
-        if len(fp_channels) >= len(npoints):
-            raise ValueError(f"{len(fp_channels)} FP layers need more than {len(fp_channels)} SA layers")
+        if len(fp_channels) > len(npoints):
+            raise ValueError(f"{len(fp_channels)} FP layers need at least as many SA layers, got {len(npoints)}")
         act = nn.ReLU() if activation is None else activation
-        widths = [in_channels] + [mlp[-1] for mlp in sa_channels]
-        self.sa_layers = nn.ModuleList(
-            EquivariantSetAbstraction(
-                npoints[i], radii[i], nsamples[i], widths[i], sa_channels[i],
-                num_rotations=num_rotations, normalize_xyz=normalize_xyz, activation=act,
-            )
-            for i in range(len(npoints))
-        )
+        layers, widths = [], [in_channels]
+        for i, npoint in enumerate(npoints):
+            scales = sa_scales(i, radii[i], nsamples[i], sa_channels[i])
+            sa = [EquivariantSetAbstraction(npoint, radius, nsample, widths[i], mlp, num_rotations=num_rotations,
+                                            normalize_xyz=normalize_xyz, activation=act)
+                  for radius, nsample, mlp in scales]
+            layers.append(sa[0] if len(sa) == 1 and not isinstance(radii[i], Sequence) else MultiScaleSetAbstraction(sa))
+            widths.append(layers[-1].out_channels)
+        self.sa_layers = nn.ModuleList(layers)
         fp_layers, coarse = [], widths[-1]
         for j, mlp in enumerate(fp_channels):
             skip = widths[len(npoints) - 1 - j]
@@ -279,3 +288,17 @@ class PointNet2Backbone(_PointBackbone):
             coarse = mlp[-1]
         self.fp_layers = nn.ModuleList(fp_layers)
         self.out_channels = coarse
+
+
+def sa_scales(layer: int, radius, nsample, mlp) -> list[tuple[float, int, Sequence[int]]]:
+    """One SA layer's (radius, nsample, mlp) per scale; single-scale settings give one entry."""
+    if not isinstance(radius, Sequence):
+        if isinstance(nsample, Sequence) or not all(isinstance(c, int) for c in mlp):
+            raise ValueError(f"SA layer {layer + 1}: one radius needs one nsample and one MLP, got {nsample!r}, {mlp!r}")
+        return [(radius, nsample, mlp)]
+    if not isinstance(nsample, Sequence) or not len(radius) == len(nsample) == len(mlp) or not radius:
+        raise ValueError(f"SA layer {layer + 1}: multi-scale grouping needs one nsample and one MLP per radius, "
+                         f"got radii {radius!r}, nsamples {nsample!r}, MLPs {mlp!r}")
+    if not all(isinstance(m, Sequence) for m in mlp):
+        raise ValueError(f"SA layer {layer + 1}: multi-scale grouping needs one MLP (a list) per radius, got {mlp!r}")
+    return list(zip(radius, nsample, mlp))

@@ -20,15 +20,16 @@ from eon.nn.mlp import SharedMLP
 from eon.ops import ball_query, farthest_point_sample, gather, three_interpolate
 
 
-def sample_and_group(xyz: Tensor, npoint: int, radius: float, nsample: int):
-    """FPS then ball query.
+def sample_and_group(xyz: Tensor, npoint: int, radius: float, nsample: int, index: Tensor | None = None):
+    """FPS (unless the centres ``index`` long [B,S] are given) then ball query.
 
     xyz [B,P,3] -> (index long [B,S] (into xyz), new_xyz [B,S,3], neighbor_index long [B,S,k],
     count long [B,S] (neighbours found, at most k), rel_xyz [B,S,k,3] neighbour - centre).
     """
     if xyz.shape[1] < npoint:
         raise ValueError(f"cannot sample {npoint} points from a cloud of {xyz.shape[1]}")
-    index = farthest_point_sample(xyz, npoint)
+    if index is None:
+        index = farthest_point_sample(xyz, npoint)
     new_xyz = gather(xyz, index)
     neighbor_index, count = ball_query(xyz, new_xyz, radius, nsample)
     rel_xyz = gather(xyz, neighbor_index) - new_xyz.unsqueeze(2)
@@ -71,15 +72,16 @@ class SetAbstraction(nn.Module):
         if features is not None and features.shape[:2] != xyz.shape[:2]:
             raise ValueError(f"features {list(features.shape)} do not match points {list(xyz.shape)}")
 
-    def _group(self, xyz: Tensor):
-        index, new_xyz, neighbor_index, _, rel_xyz = sample_and_group(xyz, self.npoint, self.radius, self.nsample)
+    def _group(self, xyz: Tensor, index: Tensor | None = None):
+        index, new_xyz, neighbor_index, _, rel_xyz = sample_and_group(xyz, self.npoint, self.radius, self.nsample, index)
         if self.normalize_xyz:
             rel_xyz = rel_xyz / self.radius
         return index, new_xyz, neighbor_index, rel_xyz
 
-    def forward(self, xyz: Tensor, features: Tensor | None = None):
+    def forward(self, xyz: Tensor, features: Tensor | None = None, index: Tensor | None = None):
+        """``index`` long [B,S] (optional): use these centres instead of running FPS."""
         self._check_features(xyz, features)
-        index, new_xyz, neighbor_index, grouped = self._group(xyz)
+        index, new_xyz, neighbor_index, grouped = self._group(xyz, index)
         if features is not None:
             grouped = torch.cat([grouped, gather(features, neighbor_index)], dim=-1)
         # padded neighbours repeat the first hit, so they do not change the max
@@ -99,9 +101,9 @@ class EquivariantSetAbstraction(SetAbstraction):
         self.num_rotations = num_rotations
         self.mix = GroupMixBlock(self.out_channels, num_rotations, self.mlp.activation)
 
-    def forward(self, xyz: Tensor, features: Tensor | None = None):
+    def forward(self, xyz: Tensor, features: Tensor | None = None, index: Tensor | None = None):
         self._check_features(xyz, features)
-        index, new_xyz, neighbor_index, rel_xyz = self._group(xyz)
+        index, new_xyz, neighbor_index, rel_xyz = self._group(xyz, index)
         grouped = rotate_per_branch(rel_xyz, self.num_rotations)  # [B,S,G,k,3]
         if features is not None:
             neighbors = gather(features, neighbor_index)  # [B,S,k,C(,G)]
@@ -113,6 +115,29 @@ class EquivariantSetAbstraction(SetAbstraction):
             grouped = torch.cat([grouped, neighbors], dim=-1)
         out = self.mlp(grouped).amax(dim=-2)  # [B,S,G,C']
         return new_xyz, self.mix(out.movedim(2, -1)), index
+
+
+class MultiScaleSetAbstraction(nn.Module):
+    """PointNet++ multi-scale grouping (MSG): one FPS, one SA per scale, features concatenated.
+
+    ``scales`` are `SetAbstraction` layers (all plain or all `EquivariantSetAbstraction`) with the
+    same ``npoint``; the first one's FPS picks the centres every scale groups around. forward as
+    `SetAbstraction`, with C' = the sum of the scales' output channels (channel axis 2 for plain
+    [B,S,C'] and equivariant [B,S,C',G] features alike).
+    """
+
+    def __init__(self, scales: Sequence[SetAbstraction]):
+        super().__init__()
+        if not scales or len({sa.npoint for sa in scales}) != 1 or len({sa.in_channels for sa in scales}) != 1:
+            raise ValueError("multi-scale grouping needs at least one scale, all with the same npoint and in_channels")
+        self.scales = nn.ModuleList(scales)
+        self.npoint, self.in_channels = scales[0].npoint, scales[0].in_channels
+        self.out_channels = sum(sa.out_channels for sa in scales)
+
+    def forward(self, xyz: Tensor, features: Tensor | None = None, index: Tensor | None = None):
+        new_xyz, first, index = self.scales[0](xyz, features, index)
+        outputs = [first] + [sa(xyz, features, index)[1] for sa in self.scales[1:]]
+        return new_xyz, torch.cat(outputs, dim=2), index
 
 
 class FeaturePropagation(nn.Module):
@@ -152,7 +177,8 @@ class EquivariantFeaturePropagation(FeaturePropagation):
     concat the skip branches, apply the MLP shared over branches, then mix the group axis.
 
     forward(query_xyz [B,Q,3], known_xyz [B,M,3], known_features [B,M,C,G], skip_features
-    [B,Q,Cs,G] or None) -> [B,Q,C',G].
+    [B,Q,Cs,G], plain [B,Q,Cs] (the input points' invariant features, seen by every branch) or
+    None) -> [B,Q,C',G].
     """
 
     def __init__(
@@ -169,6 +195,8 @@ class EquivariantFeaturePropagation(FeaturePropagation):
 
     def forward(self, query_xyz, known_xyz, known_features, skip_features=None):
         _check_group_axis(known_features, self.num_rotations)
+        if skip_features is not None and skip_features.dim() == 3:
+            skip_features = skip_features.unsqueeze(-1).expand(-1, -1, -1, self.num_rotations)
         if skip_features is not None:
             _check_group_axis(skip_features, self.num_rotations)
         x = self._interpolate_and_concat(query_xyz, known_xyz, known_features, skip_features, -2)

@@ -36,6 +36,11 @@ def test_wrong_type_and_bad_value(tmp_path):
         load_experiment("procedural_eon_votenet", ["model.detector=votenet"])
     with pytest.raises(ConfigError, match="input_features"):
         load_experiment("procedural_eon_votenet", ["model.input_features=4"])
+    # multi-scale grouping: one nsample and one MLP per radius, named by layer
+    with pytest.raises(ConfigError, match="SA layer 1: multi-scale grouping needs one MLP"):
+        load_experiment("street_eon_pointrcnn", ["model.pointnet2.sa_channels=[[16,32],[[32],[64]],[[64],[64]],[[64],[128]]]"])
+    with pytest.raises(ConfigError, match="SA layer 2: multi-scale grouping needs one nsample"):
+        load_experiment("street_eon_pointrcnn", ["model.pointnet2.nsamples=[[8,16],[8],[8,16],[8,8]]"])
 
 
 def test_overrides_and_base_merge():

@@ -200,3 +200,51 @@ def test_backbones_reject_bad_input():
         KPConvBackbone(1, **{**KP_SMALL, "num_seeds": 100})
     with pytest.raises(ValueError, match="equal, non-zero length"):
         KPConvBackbone(1, **{**KP_SMALL, "radii": (0.3, 0.5)})
+
+
+# PointRCNN's shape: multi-scale grouping in SA1 and FP layers back to every input point
+PN_MSG = dict(
+    npoints=(256, 64), radii=((0.2, 0.4), 0.8), nsamples=((8, 16), 8),
+    sa_channels=(((8,), (8, 8)), (16,)), fp_channels=((16,), (8,)),
+)
+
+
+@pytest.mark.parametrize("g", [4, 2])
+@pytest.mark.parametrize("train", [False, True])
+def test_multi_scale_backbone_to_every_point_is_equivariant(g, train):
+    torch.manual_seed(0)
+    net = PointNet2Backbone(1, num_rotations=g, **PN_MSG).train(train)
+    _randomise_running_stats(net)
+    xyz, height = _scene()
+    seed_xyz, seed_f, seed_index = net(xyz, height)
+    assert torch.equal(seed_xyz, xyz) and torch.equal(seed_index, torch.arange(1024).expand(2, -1))
+    assert seed_f.shape == (2, 1024, 8, g) and net.sa_layers[0].out_channels == 16
+    for m in range(1, g):
+        _, r_f, _ = net(rotate_points_by_element(xyz, m, g), height)
+        assert _rel(r_f, torch.roll(seed_f, m, -1)) < 1e-5
+
+
+def test_multi_scale_layer_equals_single_scale_layers_on_the_same_centres():
+    torch.manual_seed(0)
+    net = PointNet2Backbone(1, num_rotations=1, **PN_MSG).eval()
+    msg = net.sa_layers[0]
+    xyz, height = _scene(b=1)
+    new_xyz, features, index = msg(xyz, height)
+    fine = SetAbstraction(256, 0.2, 8, 1, (8,))
+    coarse = SetAbstraction(256, 0.4, 16, 1, (8, 8))
+    fine.mlp.load_state_dict(msg.scales[0].mlp.state_dict())
+    coarse.mlp.load_state_dict(msg.scales[1].mlp.state_dict())
+    fine.eval(), coarse.eval()
+    fine_xyz, fine_f, fine_index = fine(xyz, height)  # runs its own FPS: the same centres
+    assert torch.equal(fine_index, index) and torch.equal(fine_xyz, new_xyz)
+    expected = torch.cat([fine_f, coarse(xyz, height, index)[1]], dim=-1)
+    assert torch.allclose(features[..., 0] if features.dim() == 4 else features, expected, atol=1e-6)
+
+
+def test_multi_scale_settings_are_validated():
+    with pytest.raises(ValueError, match="SA layer 1: multi-scale grouping needs one nsample and one MLP per radius"):
+        PointNet2Backbone(1, **{**PN_MSG, "nsamples": ((8,), 8)})
+    with pytest.raises(ValueError, match="SA layer 2: one radius needs one nsample and one MLP"):
+        PointNet2Backbone(1, **{**PN_MSG, "nsamples": ((8, 16), (8, 8))})
+    with pytest.raises(ValueError, match="3 FP layers need at least as many SA layers"):
+        PointNet2Backbone(1, **{**PN_MSG, "fp_channels": ((8,), (8,), (8,))})
