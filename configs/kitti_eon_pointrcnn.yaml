@@ -23,7 +23,15 @@ model:
   loc_bin_size: 0.5
   num_heading_bins: 12
   num_candidates: 4096
-  num_rois: 128
+  num_rois: 100               # OpenPCDet: NMS_POST_MAXSIZE 100 at test, 512 in training
+  num_train_rois: 512
+  roi_sampling:               # OpenPCDet's TARGET_CONFIG
+    roi_per_scene: 128
+    fg_ratio: 0.5
+    fg_iou: 0.55
+    easy_bg_iou: 0.1
+    hard_bg_ratio: 0.8
+    by_class: true
   roi_nms_iou: 0.8
   pool_points: 512
   pool_margin: 1.0

@@ -21,7 +21,9 @@ model:
   seed_head_channels: [32]
   point_head_channels: [64]
   num_candidates: 256
-  num_rois: 32
+  num_rois: 32                # test; training keeps num_train_rois and samples roi_per_scene of them
+  num_train_rois: 64
+  roi_sampling: {roi_per_scene: 32}   # the rest as OpenPCDet (half foreground at IoU >= 0.55, ...)
   roi_nms_iou: 0.8
   pool_points: 64
   pool_margin: 1.0

@@ -1,7 +1,9 @@
 """PointRCNN (Shi et al. 2019, as in OpenPCDet v0.3) and EON-PointRCNN as one TensorDict graph.
 
-    seeds -> suspension -> point_head -> point_resumption -> roi_selection -> roi_pooling
-          -> refinement -> postprocess
+    seeds -> suspension -> point_head -> point_resumption -> roi_selection -> roi_sampling
+          -> roi_pooling -> refinement -> postprocess
+
+(``roi_sampling`` draws the training RoIs and their gt assignment; in eval mode it is the identity.)
 
 | detector       | seeds (PointNet++)        | suspension                  | stage-one box frame |
 |----------------|---------------------------|-----------------------------|---------------------|
@@ -30,7 +32,7 @@ from eon.losses.pointrcnn import PointRCNNLoss
 from eon.modules import PostProcess, SeedExtraction, Suspension
 from eon.modules.pointrcnn_points import BinCoder, PointBoxHead, PointHead, PointResumption
 from eon.modules.pointrcnn_refine import Refinement, RefinementNet
-from eon.modules.pointrcnn_roi import RoIPooling, RoISelection
+from eon.modules.pointrcnn_roi import RoIPooling, RoISampling, RoISelection
 from eon.nn.backbones import PointNet2Backbone
 
 POINTRCNN_DETECTORS = ("pointrcnn", "eon_pointrcnn")
@@ -63,13 +65,38 @@ class RefinementConfig:
 
 
 @dataclass
+class RoISamplingConfig:
+    """Arguments of `eon.modules.pointrcnn_roi.RoISampling` (defaults: OpenPCDet's PointRCNN).
+
+    ``roi_per_scene`` RoIs per training scene, a ``fg_ratio`` share of them foreground (IoU >=
+    ``fg_iou``), the background ``hard_bg_ratio`` hard (IoU in [``easy_bg_iou``, ``fg_iou``)) and
+    the rest easy; ``by_class``: IoU only with gt of the RoI's class.
+    """
+
+    roi_per_scene: int = 128
+    fg_ratio: float = 0.5
+    fg_iou: float = 0.55
+    easy_bg_iou: float = 0.1
+    hard_bg_ratio: float = 0.8
+    by_class: bool = True
+
+    def __post_init__(self):
+        self.build()  # validates
+
+    def build(self) -> RoISampling:
+        return RoISampling(self.roi_per_scene, self.fg_ratio, self.fg_iou, self.easy_bg_iou, self.hard_bg_ratio,
+                           self.by_class)
+
+
+@dataclass
 class PointRCNNConfig:
     """Everything `build_pointrcnn` needs besides the dataset's mean box sizes (KITTI defaults).
 
     Stage one: bins of ``loc_bin_size`` within +-``loc_scope`` for x/y, ``num_heading_bins``
     heading bins. RoIs: the ``num_candidates`` best-scored points, BEV NMS at ``roi_nms_iou``,
-    ``num_rois`` kept. Pooling: ``pool_points`` seeds inside each RoI enlarged by ``pool_margin``
-    metres on every side. Detections: 3D NMS at ``nms_iou`` and ``conf_threshold``.
+    ``num_rois`` kept (``num_train_rois`` in training, then ``roi_sampling.roi_per_scene`` of those
+    sampled). Pooling: ``pool_points`` seeds inside each RoI enlarged by ``pool_margin`` metres on
+    every side. Detections: 3D NMS at ``nms_iou`` and ``conf_threshold``.
     """
 
     detector: Literal["pointrcnn", "eon_pointrcnn"] = "eon_pointrcnn"
@@ -85,6 +112,8 @@ class PointRCNNConfig:
     num_heading_bins: int = 12
     num_candidates: int = 512
     num_rois: int = 100
+    num_train_rois: int = 512
+    roi_sampling: RoISamplingConfig = field(default_factory=RoISamplingConfig)
     roi_nms_iou: float = 0.8
     pool_points: int = 512
     pool_margin: float = 1.0
@@ -98,8 +127,12 @@ class PointRCNNConfig:
             raise ValueError(f"num_rotations must be >= 1, got {self.num_rotations}")
         if self.detector == "pointrcnn" and self.num_rotations != 1:
             raise ValueError("detector 'pointrcnn' has a plain backbone: set num_rotations: 1")
-        if min(self.num_classes, self.num_heading_bins, self.num_candidates, self.num_rois, self.pool_points) < 1:
-            raise ValueError("num_classes, num_heading_bins, num_candidates, num_rois and pool_points must be >= 1")
+        counts = dict(num_classes=self.num_classes, num_heading_bins=self.num_heading_bins,
+                      num_candidates=self.num_candidates, num_rois=self.num_rois,
+                      num_train_rois=self.num_train_rois, pool_points=self.pool_points)
+        small = [f"{k}={v}" for k, v in counts.items() if v < 1]
+        if small:
+            raise ValueError(f"counts must be >= 1, got {', '.join(small)}")
         if self.refinement.npoints and self.refinement.npoints[0] > self.pool_points:
             raise ValueError(f"refinement.npoints[0]={self.refinement.npoints[0]} exceeds pool_points={self.pool_points}")
         if not 0.0 < self.roi_nms_iou <= 1.0 or not 0.0 < self.nms_iou <= 1.0 or not 0.0 <= self.conf_threshold < 1.0:
@@ -127,10 +160,14 @@ class PointRCNNLossConfig:
     point_box_weight: float = 1.0
     rcnn_confidence_weight: float = 1.0
     rcnn_box_weight: float = 1.0
+    corner_weight: float = 1.0
     reg_iou: float = 0.55
     confidence_iou: tuple[float, float] = (0.45, 0.6)
 
     def __post_init__(self):
+        negative = [f"{name}={value}" for name, value in vars(self).items() if name.endswith("_weight") and value < 0]
+        if negative:
+            raise ValueError(f"loss weights must be >= 0, got {', '.join(negative)}")
         low, high = self.confidence_iou
         if not 0.0 <= low < high <= 1.0 or not 0.0 < self.reg_iou < 1.0:
             raise ValueError("need 0 <= confidence_iou[0] < confidence_iou[1] <= 1 and reg_iou in (0, 1)")
@@ -155,7 +192,9 @@ def build_pointrcnn(config: PointRCNNConfig, mean_sizes: Tensor) -> TensorDictSe
         "point_head": PointHead(PointBoxHead(c, config.num_classes, loc_coder.num_bins, config.num_heading_bins,
                                              config.point_head_channels)),
         "point_resumption": PointResumption(loc_coder, box_coder, n),
-        "roi_selection": RoISelection(config.num_candidates, config.num_rois, config.roi_nms_iou),
+        "roi_selection": RoISelection(config.num_candidates, config.num_rois, config.roi_nms_iou,
+                                      num_train_rois=config.num_train_rois),
+        "roi_sampling": config.roi_sampling.build(),
         "roi_pooling": RoIPooling(config.pool_points, config.pool_margin, config.depth_normalizer),
         "refinement": Refinement(
             RefinementNet(c, r.npoints, r.radii, r.nsamples, r.sa_channels, r.global_channels, r.xyz_channels),
@@ -177,5 +216,6 @@ def build_pointrcnn_loss(config: PointRCNNConfig, loss: PointRCNNLossConfig, det
             "segmentation": loss.segmentation_weight, "orientation": loss.orientation_weight,
             "point_class": loss.point_class_weight, "point_box": loss.point_box_weight,
             "rcnn_confidence": loss.rcnn_confidence_weight, "rcnn_box": loss.rcnn_box_weight,
+            "rcnn_corner": loss.corner_weight,
         },
     )

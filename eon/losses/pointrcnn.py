@@ -5,10 +5,13 @@ normalised by the number of foreground seeds; foreground = inside a gt box); on 
 in the seed's frame g~ (the frame the head predicts in): x / y bin cross-entropy + residual
 smooth-L1, z offset, heading bin CE + residual, size residual (class mean anchored) and class
 CE. EON adds the symmetry-aware orientation cross-entropy of `eon.losses.SeedLoss`.
-Stage two, on the RoIs: IoU-guided confidence (BCE against clamp((IoU - 0.45) / (0.6 - 0.45),
-0, 1), 3D IoU with the best gt) on every non-padded RoI, and smooth-L1 box residuals
-(`eon.modules.pointrcnn_refine.encode_residuals`) on RoIs with IoU > 0.55. The yaw target is
-taken modulo pi (a box turned by pi is the same box), as OpenPCDet does.
+Stage two, on the RoIs (in training the ones `eon.modules.pointrcnn_roi.RoISampling` drew, with
+its IoU and gt assignment; otherwise every RoI against its best gt of any class): IoU-guided
+confidence (BCE against clamp((IoU - 0.45) / (0.6 - 0.45), 0, 1)) on every non-padded RoI; on
+RoIs with IoU > 0.55 smooth-L1 box residuals (`eon.modules.pointrcnn_refine.encode_residuals`,
+the yaw target taken modulo pi: a box turned by pi is the same box, as in OpenPCDet) and
+OpenPCDet's corner loss: the decoded box's 8 corners against the gt's or the gt turned by pi's
+(the nearer, per corner), Huber (delta 1), mean over the corners.
 
 Returns a new TensorDict (batch size []) with ("loss", name) scalars and ("loss", "total").
 """
@@ -23,15 +26,20 @@ from torch import Tensor
 
 from eon.data.labels import gather_per_point
 from eon.geometry.box_coder import BoxCoder
+from eon.geometry.boxes import box_corners
 from eon.geometry.group import TWO_PI, group_matrices, wrap_angle
-from eon.geometry.iou import box_iou_3d
-from eon.losses.detection import SeedLoss, _masked_mean
+from eon.losses.detection import SeedLoss, _huber, _masked_mean
 from eon.modules.pointrcnn_points import BinCoder, pick
-from eon.modules.pointrcnn_refine import encode_residuals
+from eon.modules.pointrcnn_refine import decode_residuals, encode_residuals
+from eon.modules.pointrcnn_roi import best_gt_iou, safe_gt
 from eon.modules.suspension import seed_labels
 from eon.modules.voting import rotate_by_matrices
 
-WEIGHT_NAMES = ("segmentation", "orientation", "point_class", "point_box", "rcnn_confidence", "rcnn_box")
+WEIGHT_NAMES = ("segmentation", "orientation", "point_class", "point_box", "rcnn_confidence", "rcnn_box",
+                "rcnn_corner")
+# a box turned by pi about its centre has the corners of the box, reordered: (x, y) -> (-x, -y)
+# (corner order of `eon.geometry.boxes`)
+_TURNED_CORNERS = (2, 3, 0, 1, 6, 7, 4, 5)
 
 
 def sigmoid_focal_loss(logits: Tensor, target: Tensor, alpha: float = 0.25, gamma: float = 2.0) -> Tensor:
@@ -45,6 +53,18 @@ def sigmoid_focal_loss(logits: Tensor, target: Tensor, alpha: float = 0.25, gamm
 
 def _smooth_l1(x: Tensor) -> Tensor:
     return F.smooth_l1_loss(x, torch.zeros_like(x), reduction="none")
+
+
+def corner_loss(boxes: Tensor, targets: Tensor) -> Tensor:
+    """OpenPCDet's corner loss of boxes [...,7] against targets [...,7] -> [...].
+
+    Per corner the distance to the target's corner or to the target turned by pi's, the nearer;
+    Huber (delta 1) of it, mean over the 8 corners. Zero for the target and the target turned by pi.
+    """
+    corners, target = box_corners(boxes), box_corners(targets)
+    turned = target[..., _TURNED_CORNERS, :]
+    distance = torch.minimum((corners - target).norm(dim=-1), (corners - turned).norm(dim=-1))
+    return _huber(distance).mean(dim=-1)
 
 
 class PointRCNNLoss(TensorDictModuleBase):
@@ -78,7 +98,7 @@ class PointRCNNLoss(TensorDictModuleBase):
         ] + [("point", k) for k in ("x_bin_logits", "x_residuals", "y_bin_logits", "y_residuals", "z_offset",
                                     "heading_logits", "heading_residuals", "size_residuals", "class_logits")]))
         self.names = ["segmentation", "orientation", "point_class", "point_location", "point_heading", "point_size",
-                      "rcnn_confidence", "rcnn_box"]
+                      "rcnn_confidence", "rcnn_box", "rcnn_corner"]
         self.out_keys = [("loss", n) for n in self.names] + [("loss", "total")]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
@@ -96,7 +116,8 @@ class PointRCNNLoss(TensorDictModuleBase):
         total = (w["segmentation"] * losses["segmentation"] + w["orientation"] * losses["orientation"]
                  + w["point_class"] * losses["point_class"]
                  + w["point_box"] * (losses["point_location"] + losses["point_heading"] + losses["point_size"])
-                 + w["rcnn_confidence"] * losses["rcnn_confidence"] + w["rcnn_box"] * losses["rcnn_box"])
+                 + w["rcnn_confidence"] * losses["rcnn_confidence"] + w["rcnn_box"] * losses["rcnn_box"]
+                 + w["rcnn_corner"] * losses["rcnn_corner"])
         losses["total"] = total
         return TensorDict({"loss": losses}, batch_size=[])
 
@@ -135,14 +156,13 @@ class PointRCNNLoss(TensorDictModuleBase):
         }
 
     def _rcnn_losses(self, td: TensorDictBase) -> dict[str, Tensor]:
-        """IoU-guided confidence and residual regression of the RoIs."""
+        """IoU-guided confidence, residual regression and corner loss of the RoIs."""
         rois, valid = td["roi", "boxes"].detach(), td["roi", "mask"]
-        gt_boxes, gt_mask = td["gt", "boxes"], td["gt", "mask"]
-        # padded gt rows are zeros (invalid boxes for IoU): put a unit box far away instead
-        far = torch.tensor([1e4, 1e4, 1e4, 1.0, 1.0, 1.0, 0.0], dtype=gt_boxes.dtype, device=gt_boxes.device)
-        gt_safe = torch.where(gt_mask.unsqueeze(-1), gt_boxes, far)
-        iou = box_iou_3d(rois, gt_safe).masked_fill(~gt_mask.unsqueeze(1), 0.0)  # [B,R,K]
-        best_iou, assignment = iou.max(dim=-1)
+        gt_safe = safe_gt(td["gt", "boxes"], td["gt", "mask"])  # padded rows: a far unit box (finite targets)
+        if ("roi", "target_iou") in td.keys(include_nested=True):  # RoISampling's assignment (training)
+            best_iou, assignment = td["roi", "target_iou"], td["roi", "gt_index"]
+        else:
+            best_iou, assignment = best_gt_iou(rois, td["gt", "boxes"], td["gt", "mask"])
         low, high = self.confidence_iou
         confidence_target = ((best_iou - low) / (high - low)).clamp(0.0, 1.0)
         confidence = F.binary_cross_entropy_with_logits(
@@ -151,6 +171,9 @@ class PointRCNNLoss(TensorDictModuleBase):
         assigned = torch.gather(gt_safe, 1, assignment.unsqueeze(-1).expand(-1, -1, 7))
         target = encode_residuals(assigned, rois)
         target = torch.cat([target[..., :6], wrap_angle(2 * target[..., 6:]) / 2], dim=-1)  # yaw modulo pi
-        regression = _smooth_l1(td["proposal", "box_residuals"] - target).sum(dim=-1)
+        residuals = td["proposal", "box_residuals"]
+        regression = _smooth_l1(residuals - target).sum(dim=-1)
+        corners = corner_loss(decode_residuals(residuals, rois), assigned)
         positive = valid & (best_iou > self.reg_iou)
-        return {"rcnn_confidence": _masked_mean(confidence, valid), "rcnn_box": _masked_mean(regression, positive)}
+        return {"rcnn_confidence": _masked_mean(confidence, valid), "rcnn_box": _masked_mean(regression, positive),
+                "rcnn_corner": _masked_mean(corners, positive)}

@@ -14,6 +14,7 @@ from eon.detectors.pointrcnn import (
     PointRCNNConfig,
     PointRCNNLossConfig,
     RefinementConfig,
+    RoISamplingConfig,
     build_pointrcnn,
     build_pointrcnn_loss,
 )
@@ -31,7 +32,8 @@ TINY = dict(
         npoints=(256, 128, 64, 32), radii=(1.0, 2.0, 4.0, 8.0), nsamples=(16, 12, 8, 8),
         sa_channels=((8, 16), (16, 16), (16, 32), (32, 32)), fp_channels=((32,), (16,), (16,)),
     ),
-    seed_head_channels=(16,), point_head_channels=(16,), num_candidates=64, num_rois=8, pool_points=32,
+    seed_head_channels=(16,), point_head_channels=(16,), num_candidates=64, num_rois=8, num_train_rois=16,
+    roi_sampling=RoISamplingConfig(roi_per_scene=8), pool_points=32,
     refinement=RefinementConfig(npoints=(16,), radii=(0.5,), nsamples=(8,), sa_channels=((16, 16),),
                                 global_channels=(32,), xyz_channels=16, head_channels=(16,)),
 )
@@ -85,7 +87,7 @@ def test_training_step_gives_finite_losses_and_gradients_everywhere(batch, detec
     scalars.batch_size = []
     out = loss(scalars)
     names = ["segmentation", "orientation", "point_class", "point_location", "point_heading", "point_size",
-             "rcnn_confidence", "rcnn_box", "total"]
+             "rcnn_confidence", "rcnn_box", "rcnn_corner", "total"]
     assert all(torch.isfinite(out["loss", n]) for n in names)
     assert out["loss", "segmentation"] > 0 and out["loss", "point_location"] > 0 and out["loss", "rcnn_confidence"] > 0
     out["loss", "total"].backward()
@@ -94,7 +96,8 @@ def test_training_step_gives_finite_losses_and_gradients_everywhere(batch, detec
         assert all(g is not None and torch.isfinite(g).all() for g in grads), stage
         assert any(g.abs().sum() > 0 for g in grads), stage
     assert td["detection", "boxes"].shape[-1] == 7
-    assert td["roi", "boxes"].shape == (2, 8, 7) and td["roi", "mask"].dtype == torch.bool
+    assert td["roi", "boxes"].shape == (2, 8, 7) and td["roi", "mask"].dtype == torch.bool  # roi_per_scene
+    assert td["roi", "target_iou"].shape == (2, 8) and td["roi", "gt_index"].dtype == torch.long
 
 
 def test_eon_pointrcnn_is_equivariant_and_pointrcnn_is_not(batch):
