@@ -62,8 +62,9 @@ class NotRun(Exception):
     pass
 
 
-def run(config_name: str, seed: int, epochs: int, out: Path) -> dict:
-    """Train (or reuse) one run and return its evaluation on every eval split."""
+def run(config_name: str, seed: int, epochs: int, out: Path, overrides=()) -> dict:
+    """Train (or reuse) one run and return its evaluation on every eval split (``overrides``:
+    extra key=value settings, applied before the budget's)."""
     run_dir = out / f"{config_name}_s{seed}"
     result_file = run_dir / "study_eval.json"
     if result_file.is_file():
@@ -79,7 +80,7 @@ def run(config_name: str, seed: int, epochs: int, out: Path) -> dict:
         while not result_file.is_file():
             time.sleep(10)
         return json.loads(result_file.read_text())
-    config = load_experiment(config_name, budget_overrides(config_name, seed, epochs))
+    config = load_experiment(config_name, [*overrides, *budget_overrides(config_name, seed, epochs)])
     tick = time.perf_counter()
     print(f"[study] training {config_name} seed {seed} ({epochs} epochs) in {run_dir}", flush=True)
     summary = train(config, run_dir, resume="auto")
@@ -224,7 +225,7 @@ def main(argv=None) -> int:
     parser.add_argument("--sections", nargs="+", default=list(SECTIONS), choices=SECTIONS)
     parser.add_argument("--out", type=Path, default=REPO / "runs" / "study")
     parser.add_argument("--results", type=Path, default=REPO / "docs" / "results.md")
-    parser.add_argument("--outdoor-steps", type=int, default=0, help="also run the outdoor comparison (bench/study_outdoor.py)")
+    parser.add_argument("--outdoor-epochs", type=int, default=0, help="also run the outdoor comparison (bench/study_outdoor.py) for this many epochs")
     parser.add_argument("--report-only", action="store_true", help="write the tables from finished runs only")
     args = parser.parse_args(argv)
     global REPORT_ONLY
@@ -268,10 +269,11 @@ def main(argv=None) -> int:
                                    [("VoteNet+NOCS", "procedural_votenet_nocs"), ("VoteNet", "procedural_votenet")], args, args.out, PAPER_MAP))
     if "speed" in args.sections:
         parts.append(section_speed())
-    if args.outdoor_steps:
+    if args.outdoor_epochs:
         from bench.study_outdoor import outdoor_section
 
-        parts.append(outdoor_section(args.out / "outdoor", args.outdoor_steps))
+        add("Outdoor: PointRCNN vs EON-PointRCNN (procedural streets)",
+            lambda: outdoor_section(args.out / "outdoor", args.outdoor_epochs, args.seeds[:1]))
     text = "\n".join(parts).replace("nan", "")
     args.results.parent.mkdir(parents=True, exist_ok=True)
     args.results.write_text(text)

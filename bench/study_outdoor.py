@@ -1,14 +1,17 @@
 """Outdoor study: PointRCNN vs EON-PointRCNN on procedural streets, beside the paper's KITTI table.
 
-Trains ``street_pointrcnn`` and ``street_eon_pointrcnn`` for the same number of optimizer steps
-with the same seeds (same scenes, same augmentation draws), evaluates both on the config's
+Trains ``street_pointrcnn`` and ``street_eon_pointrcnn`` under the same budget (``--epochs``, the
+LR decay and BN-momentum schedule scaled to it, as in `bench/study.py`) with the same seeds (same
+scenes, same augmentation draws, same initial-weight seed), evaluates both on the config's
 validation streets with the KITTI protocol (3D AP, IoU 0.7 Car / 0.5 Pedestrian, Cyclist) and
 returns a markdown section: our moderate 3D AP|R11 and AP|R40 per class (mean over seeds), the
 full easy/moderate/hard tables, and the paper's KITTI validation table (read from its LaTeX
 source) with the command that produced it. Procedural streets are not KITTI: compare the gap
-between the two detectors, not the absolute numbers.
+between the two detectors, not the absolute numbers. Runs are reused and resumable exactly as in
+`bench/study.py` (two processes, one per detector, may share ``--out``).
 
-Usage: python bench/study_outdoor.py --steps N --out DIR [--seeds 0 1 2] [key=value overrides]
+Usage: python bench/study_outdoor.py --epochs E --out DIR [--seeds 0 1 2] [--configs NAME ...]
+       [--report-only] [--results FILE] [key=value overrides for both detectors]
 """
 
 from __future__ import annotations
@@ -17,12 +20,14 @@ import argparse
 import re
 import shlex
 import sys
-import time
 from pathlib import Path
 
-from eon.eval.kitti import DIFFICULTIES, KITTI_CLASSES, format_kitti_table
-from eon.experiment import load_experiment
-from eon.pipeline import evaluate, eval_datasets, load_detector, train, write_json
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+import bench.study as study  # noqa: E402
+from eon.eval.kitti import DIFFICULTIES, KITTI_CLASSES, format_kitti_table  # noqa: E402
+from eon.experiment import load_experiment  # noqa: E402
 
 CONFIGS = ("street_pointrcnn", "street_eon_pointrcnn")
 PAPER = Path(__file__).resolve().parents[2] / "shared" / "seed" / "000_7279f98a0891e6e1.txt"
@@ -59,53 +64,37 @@ def mean_results(runs: list[dict]) -> dict:
                 for m in first[c]} for c in first}
 
 
-def train_and_evaluate(name: str, out_dir: Path, steps: int, seed: int, overrides=()) -> dict:
-    """Train config ``name`` for ``steps`` steps with ``train.seed=seed``; evaluate its val split.
-    Returns {"results": KITTI results, "train_s": seconds, "eval_s": seconds}."""
-    config = load_experiment(name, [*overrides, f"train.seed={seed}"])
-    run_dir = out_dir / f"{name}_seed{seed}"
-    tick = time.perf_counter()
-    train(config, run_dir, max_steps=steps)
-    train_s = time.perf_counter() - tick
-    detector = load_detector(config, run_dir / "checkpoints" / "last.pt")
-    tick = time.perf_counter()
-    results = evaluate(detector, eval_datasets(config)["val"], config)
-    return {"results": results, "train_s": train_s, "eval_s": time.perf_counter() - tick,
-            "val_scenes": config.data.street.num_val_scenes}
-
-
-def outdoor_section(out_dir, steps: int, seeds=(0,), overrides=()) -> str:
-    """Run the study (see the module doc) in ``out_dir`` and return its markdown section."""
+def outdoor_section(out_dir, epochs: int, seeds=(0,), configs=CONFIGS, overrides=()) -> str:
+    """Train (or reuse) every run in ``out_dir`` and return the markdown section (module doc);
+    ``overrides`` (key=value) apply to both detectors."""
     out_dir = Path(out_dir)
     seeds = tuple(seeds)
-    runs = {name: [train_and_evaluate(name, out_dir, steps, s, overrides) for s in seeds] for name in CONFIGS}
-    ours = {name: mean_results([r["results"] for r in rs]) for name, rs in runs.items()}
-    write_json(out_dir / "outdoor_results.json", {"steps": steps, "seeds": seeds, "overrides": list(overrides),
-                                                   "runs": runs, "mean": ours})
-    command = f"python bench/study_outdoor.py --steps {steps} --out {out_dir} --seeds {' '.join(map(str, seeds))}"
-    if overrides:
-        command += " " + " ".join(shlex.quote(o) for o in overrides)
+    runs = {name: [study.run(name, s, epochs, out_dir, overrides) for s in seeds] for name in configs}
+    ours = {name: mean_results([r["val"] for r in rs]) for name, rs in runs.items()}
+    command = f"python bench/study_outdoor.py --epochs {epochs} --out {out_dir} --seeds {' '.join(map(str, seeds))}"
+    command += "".join(f" {shlex.quote(o)}" for o in overrides)
+    street = load_experiment(configs[0], list(overrides)).data.street
+    steps = runs[configs[0]][0]["_meta"]["steps"]
 
     lines = [
         "## Outdoor: PointRCNN vs EON-PointRCNN (procedural streets)",
         "",
-        f"Budget: {steps} optimizer steps per detector, seeds {list(seeds)} (identical for both), "
-        f"evaluated on {runs[CONFIGS[0]][0]['val_scenes']} validation streets with the KITTI protocol "
-        "(3D AP, IoU 0.7 Car, 0.5 Pedestrian / Cyclist); mean over seeds."
-        + (f" Overrides: `{' '.join(overrides)}`." if overrides else ""),
+        f"Budget: {epochs} epochs of {street.num_train_scenes} training streets ({steps} optimizer steps) per "
+        f"detector, seeds {list(seeds)} (identical for both), evaluated on {street.num_val_scenes} validation "
+        "streets with the KITTI protocol (3D AP, IoU 0.7 Car, 0.5 Pedestrian / Cyclist); mean over seeds; "
+        "one CPU thread per training process.",
         "",
-        "| Method | " + " | ".join(f"{c} mod. R11 | {c} mod. R40" for c in KITTI_CLASSES) + " | train s | eval s |",
-        "|---" * (1 + 2 * len(KITTI_CLASSES) + 2) + "|",
+        "| Method | " + " | ".join(f"{c} mod. R11 | {c} mod. R40" for c in KITTI_CLASSES) + " | train min |",
+        "|---" * (1 + 2 * len(KITTI_CLASSES) + 1) + "|",
     ]
-    for name in CONFIGS:
+    for name in configs:
         cells = []
         for c in KITTI_CLASSES:
             for ap in ("AP11", "AP40"):
                 v = ours[name][c]["3d"][ap]["moderate"]
                 cells.append("-" if v is None else f"{v:.2f}")
-        train_s = _mean(r["train_s"] for r in runs[name])
-        eval_s = _mean(r["eval_s"] for r in runs[name])
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {train_s:.1f} | {eval_s:.1f} |")
+        train_min = _mean(r["_meta"]["train_seconds"] for r in runs[name]) / 60
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {train_min:.0f} |")
     lines += ["", "Ours, all difficulties (3D AP):", "", "```", format_kitti_table(ours, "3d", "AP11"), "",
               format_kitti_table(ours, "3d", "AP40"), "```"]
     paper = paper_kitti_table()
@@ -123,14 +112,26 @@ def outdoor_section(out_dir, steps: int, seeds=(0,), overrides=()) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, required=True, help="optimizer steps per detector and seed")
-    parser.add_argument("--out", required=True, help="folder for the runs and outdoor_results.json")
+    parser.add_argument("--epochs", type=int, required=True, help="training epochs per detector and seed")
+    parser.add_argument("--out", type=Path, required=True, help="folder for the runs")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=CONFIGS,
+                        help="train only these (a second process can train the other)")
+    parser.add_argument("--report-only", action="store_true", help="tabulate finished runs, train nothing")
+    parser.add_argument("--results", type=Path, help="also write the section to this file")
     parser.add_argument("overrides", nargs="*", help="key=value config overrides for both detectors")
     args = parser.parse_args(argv)
-    if args.steps < 1:
-        parser.error("--steps must be >= 1")
-    print(outdoor_section(args.out, args.steps, args.seeds, args.overrides))
+    if args.epochs < 1:
+        parser.error("--epochs must be >= 1")
+    study.REPORT_ONLY = args.report_only
+    try:
+        text = outdoor_section(args.out, args.epochs, args.seeds, tuple(args.configs), args.overrides)
+    except study.NotRun as missing:
+        print(f"not run yet: {missing}", file=sys.stderr)
+        return 1
+    if args.results:
+        args.results.write_text(text)
+    print(text)
     return 0
 
 

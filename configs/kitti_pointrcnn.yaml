@@ -22,7 +22,7 @@ model:
   loc_scope: 3.0
   loc_bin_size: 0.5
   num_heading_bins: 12
-  num_candidates: 4096
+  num_candidates: 9000          # OpenPCDet: NMS_PRE_MAXSIZE 9000 of the 16384 points
   num_rois: 100               # OpenPCDet: NMS_POST_MAXSIZE 100 at test, 512 in training
   num_train_rois: 512
   roi_sampling:               # OpenPCDet's TARGET_CONFIG

@@ -39,11 +39,13 @@ POINTRCNN_DETECTORS = ("pointrcnn", "eon_pointrcnn")
 
 
 def _kitti_backbone() -> PointNet2BackboneConfig:
-    # OpenPCDet's PointRCNN backbone with one (the larger) radius per SA layer; FP back to SA1
+    # OpenPCDet's PointRCNN backbone: two scales per SA layer, FP back to every input point
     return PointNet2BackboneConfig(
-        npoints=(4096, 1024, 256, 64), radii=(0.5, 1.0, 2.0, 4.0), nsamples=(32, 32, 32, 32),
-        sa_channels=((32, 32, 64), (64, 64, 128), (128, 196, 256), (256, 256, 512)),
-        fp_channels=((512, 512), (256, 256), (128, 128)),
+        npoints=(4096, 1024, 256, 64), radii=((0.1, 0.5), (0.5, 1.0), (1.0, 2.0), (2.0, 4.0)),
+        nsamples=((16, 32), (16, 32), (16, 32), (16, 32)),
+        sa_channels=(((16, 16, 32), (32, 32, 64)), ((64, 64, 128), (64, 96, 128)),
+                     ((128, 196, 256), (128, 196, 256)), ((256, 256, 512), (256, 384, 512))),
+        fp_channels=((512, 512), (512, 512), (256, 256), (128, 128)),
     )
 
 
@@ -163,6 +165,7 @@ class PointRCNNLossConfig:
     corner_weight: float = 1.0
     reg_iou: float = 0.55
     confidence_iou: tuple[float, float] = (0.45, 0.6)
+    confidence_target: Literal["binary", "iou"] = "binary"
 
     def __post_init__(self):
         negative = [f"{name}={value}" for name, value in vars(self).items() if name.endswith("_weight") and value < 0]
@@ -211,7 +214,7 @@ def build_pointrcnn_loss(config: PointRCNNConfig, loss: PointRCNNLossConfig, det
     return PointRCNNLoss(
         resumption.loc_coder, resumption.box_coder, config.num_rotations,
         focal_alpha=loss.focal_alpha, focal_gamma=loss.focal_gamma, reg_iou=loss.reg_iou,
-        confidence_iou=loss.confidence_iou,
+        confidence_iou=loss.confidence_iou, confidence_target=loss.confidence_target,
         weights={
             "segmentation": loss.segmentation_weight, "orientation": loss.orientation_weight,
             "point_class": loss.point_class_weight, "point_box": loss.point_box_weight,

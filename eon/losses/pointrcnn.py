@@ -6,8 +6,10 @@ in the seed's frame g~ (the frame the head predicts in): x / y bin cross-entropy
 smooth-L1, z offset, heading bin CE + residual, size residual (class mean anchored) and class
 CE. EON adds the symmetry-aware orientation cross-entropy of `eon.losses.SeedLoss`.
 Stage two, on the RoIs (in training the ones `eon.modules.pointrcnn_roi.RoISampling` drew, with
-its IoU and gt assignment; otherwise every RoI against its best gt of any class): IoU-guided
-confidence (BCE against clamp((IoU - 0.45) / (0.6 - 0.45), 0, 1)) on every non-padded RoI; on
+its IoU and gt assignment; otherwise every RoI against its best gt of any class): the confidence
+BCE with ``confidence_target`` "binary" (OpenPCDet's PointRCNN, CLS_SCORE_TYPE cls: 1 above IoU
+0.6, 0 below 0.45, RoIs in between ignored) or "iou" (PV-RCNN's IoU-guided target clamp((IoU -
+0.45) / (0.6 - 0.45), 0, 1) on every RoI), over the non-padded RoIs; on
 RoIs with IoU > 0.55 smooth-L1 box residuals (`eon.modules.pointrcnn_refine.encode_residuals`,
 the yaw target taken modulo pi: a box turned by pi is the same box, as in OpenPCDet) and
 OpenPCDet's corner loss: the decoded box's 8 corners against the gt's or the gt turned by pi's
@@ -79,12 +81,16 @@ class PointRCNNLoss(TensorDictModuleBase):
         focal_gamma: float = 2.0,
         reg_iou: float = 0.55,
         confidence_iou: tuple[float, float] = (0.45, 0.6),
+        confidence_target: str = "binary",
         weights: dict[str, float] | None = None,
     ):
         super().__init__()
         self.loc_coder, self.box_coder, self.num_rotations = loc_coder, box_coder, num_rotations
         self.focal_alpha, self.focal_gamma = focal_alpha, focal_gamma
         self.reg_iou, self.confidence_iou = reg_iou, tuple(confidence_iou)
+        if confidence_target not in ("binary", "iou"):
+            raise ValueError(f"confidence_target must be 'binary' or 'iou', got {confidence_target!r}")
+        self.confidence_target = confidence_target
         self.weights = {name: 1.0 for name in WEIGHT_NAMES}
         unknown = set(weights or {}) - set(WEIGHT_NAMES)
         if unknown:
@@ -164,7 +170,12 @@ class PointRCNNLoss(TensorDictModuleBase):
         else:
             best_iou, assignment = best_gt_iou(rois, td["gt", "boxes"], td["gt", "mask"])
         low, high = self.confidence_iou
-        confidence_target = ((best_iou - low) / (high - low)).clamp(0.0, 1.0)
+        if self.confidence_target == "binary":
+            confidence_target = (best_iou > high).to(best_iou.dtype)
+            scored = valid & ((best_iou > high) | (best_iou < low))
+        else:
+            confidence_target = ((best_iou - low) / (high - low)).clamp(0.0, 1.0)
+            scored = valid
         confidence = F.binary_cross_entropy_with_logits(
             td["proposal", "confidence_logits"], confidence_target, reduction="none"
         )
@@ -175,5 +186,5 @@ class PointRCNNLoss(TensorDictModuleBase):
         regression = _smooth_l1(residuals - target).sum(dim=-1)
         corners = corner_loss(decode_residuals(residuals, rois), assigned)
         positive = valid & (best_iou > self.reg_iou)
-        return {"rcnn_confidence": _masked_mean(confidence, valid), "rcnn_box": _masked_mean(regression, positive),
+        return {"rcnn_confidence": _masked_mean(confidence, scored), "rcnn_box": _masked_mean(regression, positive),
                 "rcnn_corner": _masked_mean(corners, positive)}

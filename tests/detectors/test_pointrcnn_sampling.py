@@ -275,6 +275,27 @@ def test_rcnn_losses_use_the_samplers_assignment_when_present():
     assert out["rcnn_corner"] == 0 and out["rcnn_box"] == 0
 
 
+def test_confidence_targets_binary_ignores_the_band_and_iou_is_soft():
+    import torch.nn.functional as F
+
+    gt = GT[:1]
+    rois = torch.stack([shifted(0.8), shifted(0.7), shifted(0.6)])
+    td = rcnn_batch(torch.zeros(3, 7), rois, gt)
+    td["roi", "gt_index"] = torch.zeros(1, 3, dtype=torch.long)
+    td["roi", "target_iou"] = torch.tensor([[0.9, 0.5, 0.2]])  # foreground, in the ignored band, background
+    logits = torch.tensor([[2.0, -1.0, 0.5]])
+    td["proposal", "confidence_logits"] = logits
+    binary = _loss()._rcnn_losses(td)["rcnn_confidence"]
+    expected = F.binary_cross_entropy_with_logits(logits[0, [0, 2]], torch.tensor([1.0, 0.0]))
+    assert torch.allclose(binary, expected, atol=1e-5)  # the 0.5 RoI is not scored
+    soft = PointRCNNLoss(BinCoder(3.0, 0.5), BoxCoder(12, torch.ones(3, 3)), 4, confidence_target="iou")
+    target = torch.tensor([1.0, (0.5 - 0.45) / 0.15, 0.0])
+    assert torch.allclose(soft._rcnn_losses(td)["rcnn_confidence"],
+                          F.binary_cross_entropy_with_logits(logits[0], target), atol=1e-5)
+    with pytest.raises(ValueError, match="confidence_target"):
+        PointRCNNLoss(BinCoder(3.0, 0.5), BoxCoder(12, torch.ones(3, 3)), 4, confidence_target="soft")
+
+
 # ---------------------------------------------------------------- the shipped street configs
 
 
