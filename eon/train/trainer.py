@@ -75,6 +75,8 @@ class TrainConfig:
     num_workers: int = 0
     device: str = "auto"  # "auto" (CUDA if available), "cpu", "cuda", "cuda:N"
     sync_bn: bool = False  # SyncBatchNorm under DDP (CUDA only)
+    num_threads: int = 0  # torch CPU threads for this process; 0 = torch's default. Several
+    # training processes sharing a few cores run much faster at 1 thread each than at the default
 
     def __post_init__(self) -> None:
         def integer(name: str, minimum: int) -> None:
@@ -92,7 +94,7 @@ class TrainConfig:
 
         for name in ("epochs", "batch_size", "bn_momentum_step", "log_every"):
             integer(name, 1)
-        for name in ("seed", "checkpoint_every", "num_workers"):
+        for name in ("seed", "checkpoint_every", "num_workers", "num_threads"):
             integer(name, 0)
         number("lr", 0.0)
         number("weight_decay", 0.0, low_open=False)
@@ -269,6 +271,8 @@ class Trainer:
         """
         if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 0):
             raise ValueError(f"max_steps must be None or an integer >= 0, got {max_steps!r}")
+        if self.config.num_threads:
+            torch.set_num_threads(self.config.num_threads)
         path = self._resume_path(resume)
         if path is not None:
             self.load(path)

@@ -203,6 +203,7 @@ def test_telemetry_failures_never_stop_training(tmp_path, reference):
     ("amp", "yes", "amp must be true or false"),
     ("device", "tpu", "device 'tpu'"),
     ("checkpoint_every", -1, "checkpoint_every must be an integer >= 0"),
+    ("num_threads", -2, "num_threads must be an integer >= 0"),
 ])
 def test_config_validation(field, value, message):
     with pytest.raises(ValueError, match=message):
@@ -220,3 +221,15 @@ def test_amp_on_cpu_warns_and_trains_in_float32(tmp_path):
     with pytest.warns(UserWarning, match="amp needs CUDA"):
         trainer = make_trainer(tmp_path, amp=True, epochs=1, device="cpu", grad_clip_norm=1.0)
     assert trainer.fit()["step"] == 3
+
+
+def test_num_threads_sets_the_processes_torch_threads(tmp_path):
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        make_trainer(tmp_path / "a", epochs=1, num_threads=2).fit()
+        assert torch.get_num_threads() == 2
+        make_trainer(tmp_path / "b", epochs=1).fit()  # 0: left as it is
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
