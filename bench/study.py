@@ -56,6 +56,9 @@ SECTIONS = ("main", "ion", "suspension", "bins", "objaug", "oracles", "nocs", "s
 
 
 REPORT_ONLY = False  # --report-only: tabulate finished runs, train nothing
+# run as a script this module is __main__: bench/study_outdoor.py's `import bench.study` must get this
+# same module (its REPORT_ONLY flag and NotRun class), not a second copy
+sys.modules.setdefault("bench.study", sys.modules[__name__])
 
 
 class NotRun(Exception):
@@ -174,13 +177,21 @@ def section_pairs(title: str, note: str, pairs, args, out, paper=None) -> str:
     """A table of mAP@0.25/0.5 (val and unusual) for (label, config) pairs, seed = first seed."""
     seed = args.seeds[0]
     rows = []
+    missing = []
     for label, config in pairs:
-        r = run(config, seed, args.epochs, out)
+        try:
+            r = run(config, seed, args.epochs, out)
+        except NotRun:  # --report-only with a run still training: the row says so
+            missing.append(label)
+            rows.append([label, "not run yet", "", "", "", "", ""])
+            continue
         paper_cells = [f"{paper[label][0]:.1f}", f"{paper[label][1]:.1f}"] if paper and label in paper else ["", ""]
         rows.append([label, pct(r["val"]["mAP@0.25"]), pct(r["val"]["mAP@0.5"]), pct(r["unusual"]["mAP@0.25"]),
                      pct(r["unusual"]["mAP@0.5"]), *paper_cells])
     header = ["Method", "val mAP@0.25", "val mAP@0.5", "unusual mAP@0.25", "unusual mAP@0.5",
               "paper mAP@0.25", "paper mAP@0.5"]
+    if len(missing) == len(pairs):
+        raise NotRun(", ".join(missing))
     return f"## {title}\n\n{note} Seed {seed}.\n\n{table(header, rows)}\n"
 
 
