@@ -19,8 +19,6 @@ killed process to train that run again).
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import statistics
 import sys
 import time
@@ -31,8 +29,10 @@ import torch
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+import bench.study_runs as study_runs  # noqa: E402
+from bench.study_runs import NotRun, run  # noqa: E402
 from eon.experiment import build_model, load_experiment  # noqa: E402
-from eon.pipeline import evaluate_splits, load_detector, train  # noqa: E402
+from eon.pipeline import load_detector  # noqa: E402
 
 # The paper's numbers (ScanNetV2 val, Scan2CAD labels), from its tables.
 PAPER_TABLE1 = {  # AP@0.25 per class, paper's column order
@@ -53,56 +53,6 @@ PAPER_OBJAUG = {"VoteNet": (49.7, 50.4), "EON-VoteNet": (53.6, 56.7)}  # mAP@0.2
 PAPER_SPEED = {"VoteNet": (85.3, "0.96M"), "EON-VoteNet": (92.8, "1.10M")}  # ms on a TitanRTX, params
 
 SECTIONS = ("main", "ion", "suspension", "bins", "objaug", "oracles", "nocs", "speed")
-
-
-REPORT_ONLY = False  # --report-only: tabulate finished runs, train nothing
-# run as a script this module is __main__: bench/study_outdoor.py's `import bench.study` must get this
-# same module (its REPORT_ONLY flag and NotRun class), not a second copy
-sys.modules.setdefault("bench.study", sys.modules[__name__])
-
-
-class NotRun(Exception):
-    pass
-
-
-def run(config_name: str, seed: int, epochs: int, out: Path, overrides=()) -> dict:
-    """Train (or reuse) one run and return its evaluation on every eval split (``overrides``:
-    extra key=value settings, applied before the budget's)."""
-    run_dir = out / f"{config_name}_s{seed}"
-    result_file = run_dir / "study_eval.json"
-    if result_file.is_file():
-        return json.loads(result_file.read_text())
-    if REPORT_ONLY:
-        raise NotRun(f"{config_name} seed {seed}")
-    # several study processes may share --out: one trains a run, the others wait for its result
-    run_dir.mkdir(parents=True, exist_ok=True)
-    try:
-        os.close(os.open(run_dir / ".study.lock", os.O_CREAT | os.O_EXCL | os.O_WRONLY))
-    except FileExistsError:
-        print(f"[study] waiting for another process to finish {run_dir}", flush=True)
-        while not result_file.is_file():
-            time.sleep(10)
-        return json.loads(result_file.read_text())
-    config = load_experiment(config_name, [*overrides, *budget_overrides(config_name, seed, epochs)])
-    tick = time.perf_counter()
-    print(f"[study] training {config_name} seed {seed} ({epochs} epochs) in {run_dir}", flush=True)
-    summary = train(config, run_dir, resume="auto")
-    seconds = time.perf_counter() - tick
-    detector = load_detector(config, summary["checkpoint"])
-    results = evaluate_splits(detector, config)
-    results["_meta"] = {"steps": summary["step"], "train_seconds": seconds, "seed": seed, "epochs": epochs}
-    result_file.write_text(json.dumps(results, indent=1))
-    return results
-
-
-def budget_overrides(config_name: str, seed: int, epochs: int) -> list[str]:
-    """Seed and epochs, with the LR-decay epochs and BN-momentum step scaled to the new length."""
-    base = load_experiment(config_name).train
-    scale = epochs / base.epochs
-    decay = [max(1, round(e * scale)) for e in base.lr_decay_epochs]
-    step = max(1, round(base.bn_momentum_step * scale))
-    return [f"train.seed={seed}", f"train.epochs={epochs}", f"train.lr_decay_epochs={decay}",
-            f"train.bn_momentum_step={step}"]
 
 
 def pct(x) -> str:
@@ -239,8 +189,7 @@ def main(argv=None) -> int:
     parser.add_argument("--outdoor-epochs", type=int, default=0, help="also run the outdoor comparison (bench/study_outdoor.py) for this many epochs")
     parser.add_argument("--report-only", action="store_true", help="write the tables from finished runs only")
     args = parser.parse_args(argv)
-    global REPORT_ONLY
-    REPORT_ONLY = args.report_only
+    study_runs.REPORT_ONLY = args.report_only
     parts = [HEADER.format(command=" ".join(["python bench/study.py", *(argv if argv is not None else sys.argv[1:])]),
                            epochs=args.epochs, seeds=args.seeds)]
     def add(title, make):

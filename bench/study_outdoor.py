@@ -25,7 +25,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-import bench.study as study  # noqa: E402
+import bench.study_runs as study  # noqa: E402
 from eon.eval.kitti import DIFFICULTIES, KITTI_CLASSES, format_kitti_table  # noqa: E402
 from eon.experiment import load_experiment  # noqa: E402
 

@@ -53,10 +53,6 @@ def sigmoid_focal_loss(logits: Tensor, target: Tensor, alpha: float = 0.25, gamm
     return alpha_t * (1 - p_t).pow(gamma) * ce
 
 
-def _smooth_l1(x: Tensor) -> Tensor:
-    return F.smooth_l1_loss(x, torch.zeros_like(x), reduction="none")
-
-
 def corner_loss(boxes: Tensor, targets: Tensor) -> Tensor:
     """OpenPCDet's corner loss of boxes [...,7] against targets [...,7] -> [...].
 
@@ -144,15 +140,15 @@ class PointRCNNLoss(TensorDictModuleBase):
             bins, residual = self.loc_coder.encode(offset[..., axis])
             logits = p[f"{name}_bin_logits"]
             location = location + F.cross_entropy(logits.transpose(1, 2), bins, reduction="none")
-            location = location + _smooth_l1(pick(p[f"{name}_residuals"], bins) - residual)
-        location = location + _smooth_l1(p["z_offset"] - offset[..., 2])
+            location = location + _huber(pick(p[f"{name}_residuals"], bins) - residual)
+        location = location + _huber(p["z_offset"] - offset[..., 2])
 
         heading_bin, heading_res = self.box_coder.encode_heading(yaw)
         heading = F.cross_entropy(p["heading_logits"].transpose(1, 2), heading_bin, reduction="none")
-        heading = heading + _smooth_l1(pick(p["heading_residuals"], heading_bin) - heading_res)
+        heading = heading + _huber(pick(p["heading_residuals"], heading_bin) - heading_res)
 
         size_target = self.box_coder.encode_size(size, label)
-        size_loss = _smooth_l1(pick(p["size_residuals"], label) - size_target).sum(dim=-1)
+        size_loss = _huber(pick(p["size_residuals"], label) - size_target).sum(dim=-1)
         point_class = F.cross_entropy(p["class_logits"].transpose(1, 2), label, reduction="none")
         return {
             "point_class": _masked_mean(point_class, foreground),
@@ -183,7 +179,7 @@ class PointRCNNLoss(TensorDictModuleBase):
         target = encode_residuals(assigned, rois)
         target = torch.cat([target[..., :6], wrap_angle(2 * target[..., 6:]) / 2], dim=-1)  # yaw modulo pi
         residuals = td["proposal", "box_residuals"]
-        regression = _smooth_l1(residuals - target).sum(dim=-1)
+        regression = _huber(residuals - target).sum(dim=-1)
         corners = corner_loss(decode_residuals(residuals, rois), assigned)
         positive = valid & (best_iou > self.reg_iou)
         return {"rcnn_confidence": _masked_mean(confidence, scored), "rcnn_box": _masked_mean(regression, positive),

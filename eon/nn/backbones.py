@@ -278,7 +278,7 @@ class PointNet2Backbone(_PointBackbone):
             sa = [EquivariantSetAbstraction(npoint, radius, nsample, widths[i], mlp, num_rotations=num_rotations,
                                             normalize_xyz=normalize_xyz, activation=act)
                   for radius, nsample, mlp in scales]
-            layers.append(sa[0] if len(sa) == 1 and not isinstance(radii[i], Sequence) else MultiScaleSetAbstraction(sa))
+            layers.append(MultiScaleSetAbstraction(sa) if isinstance(radii[i], Sequence) else sa[0])
             widths.append(layers[-1].out_channels)
         self.sa_layers = nn.ModuleList(layers)
         fp_layers, coarse = [], widths[-1]

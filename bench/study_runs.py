@@ -1,0 +1,62 @@
+"""Training runs of the study scripts (`bench/study.py`, `bench/study_outdoor.py`): one run is
+trained once under a stated budget, evaluated on every eval split and reused afterwards.
+
+Several processes may share one output folder: a run being trained by one is waited for by the
+others (``<run>/.study.lock``; delete a lock left by a killed process to train that run again).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+from eon.experiment import load_experiment
+from eon.pipeline import evaluate_splits, load_detector, train
+
+REPORT_ONLY = False  # --report-only: tabulate finished runs, train nothing
+
+
+class NotRun(Exception):
+    pass
+
+
+def run(config_name: str, seed: int, epochs: int, out: Path, overrides=()) -> dict:
+    """Train (or reuse) one run and return its evaluation on every eval split (``overrides``:
+    extra key=value settings, applied before the budget's)."""
+    run_dir = out / f"{config_name}_s{seed}"
+    result_file = run_dir / "study_eval.json"
+    if result_file.is_file():
+        return json.loads(result_file.read_text())
+    if REPORT_ONLY:
+        raise NotRun(f"{config_name} seed {seed}")
+    # several study processes may share --out: one trains a run, the others wait for its result
+    run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        os.close(os.open(run_dir / ".study.lock", os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        print(f"[study] waiting for another process to finish {run_dir}", flush=True)
+        while not result_file.is_file():
+            time.sleep(10)
+        return json.loads(result_file.read_text())
+    config = load_experiment(config_name, [*overrides, *budget_overrides(config_name, seed, epochs)])
+    tick = time.perf_counter()
+    print(f"[study] training {config_name} seed {seed} ({epochs} epochs) in {run_dir}", flush=True)
+    summary = train(config, run_dir, resume="auto")
+    seconds = time.perf_counter() - tick
+    detector = load_detector(config, summary["checkpoint"])
+    results = evaluate_splits(detector, config)
+    results["_meta"] = {"steps": summary["step"], "train_seconds": seconds, "seed": seed, "epochs": epochs}
+    result_file.write_text(json.dumps(results, indent=1))
+    return results
+
+
+def budget_overrides(config_name: str, seed: int, epochs: int) -> list[str]:
+    """Seed and epochs, with the LR-decay epochs and BN-momentum step scaled to the new length."""
+    base = load_experiment(config_name).train
+    scale = epochs / base.epochs
+    decay = [max(1, round(e * scale)) for e in base.lr_decay_epochs]
+    step = max(1, round(base.bn_momentum_step * scale))
+    return [f"train.seed={seed}", f"train.epochs={epochs}", f"train.lr_decay_epochs={decay}",
+            f"train.bn_momentum_step={step}"]
