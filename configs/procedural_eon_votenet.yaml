@@ -5,13 +5,13 @@ data:
   num_points: 4096
   max_objects: 32
   procedural: {num_train_scenes: 240, num_val_scenes: 40, cache: true}
-  augment: {flip: true, rotate_degrees: 5.0}
+  augment: {flip: true, flip_y: true, rotate_degrees: 5.0}
   eval_splits: [val, unusual]
 model:
   detector: eon_votenet
   backbone: kpconv
   num_rotations: 4
-  num_proposals: 64
+  num_proposals: 256
   kpconv:
     npoints: [1024, 512, 256, 64]
     radii: [0.2, 0.4, 0.8, 1.6]

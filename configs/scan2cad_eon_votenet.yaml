@@ -5,7 +5,7 @@ data:
   root: data/scannet_scan2cad   # written by `eon prepare scannet`
   num_points: 40000
   max_objects: 64
-  augment: {flip: true, rotate_degrees: 5.0}
+  augment: {flip: true, flip_y: true, rotate_degrees: 5.0}  # VoteNet's ScanNet augmentation
   eval_splits: [val]
 model:
   detector: eon_votenet

@@ -36,6 +36,8 @@ class ProceduralDataConfig:
     occlusion: bool = True
     noise: float = 0.01
     density: float = 450.0
+    room_orientation: Literal["aligned", "random"] = "aligned"  # walls on the axes (ScanNet-like) or any yaw
+    room_jitter_degrees: float = 5.0  # "aligned": uniform yaw jitter of the whole room, degrees
     cache: bool = False  # keep generated scenes in memory (before resampling/augmentation)
 
     def __post_init__(self):
@@ -66,7 +68,8 @@ OUTDOOR_DATASETS = ("procedural_street", "kitti")
 class AugmentConfig:
     """Training-time transforms (VoteNet's, plus the paper's ObjAug). Angles in degrees."""
 
-    flip: bool = True
+    flip: bool = True  # mirror x (YZ plane) with p = 0.5
+    flip_y: bool = False  # also mirror y (XZ plane) with p = 0.5, independently (VoteNet's ScanNet)
     rotate_degrees: float = 5.0
     scale: tuple[float, float] | None = None
     object_rotation_degrees: float = 0.0  # ObjAug: rotate each object about its own axis; 0 = off
@@ -257,6 +260,8 @@ def scene_transform(data: DataConfig, train: bool):
             steps.append(T.ObjectRotationAugmentation(math.radians(aug.object_rotation_degrees)))
         if aug.flip:
             steps.append(T.RandomFlip())
+        if aug.flip_y:
+            steps.append(T.RandomFlip(axis="y"))
         if aug.rotate_degrees > 0:
             steps.append(T.RandomYawRotation(math.radians(aug.rotate_degrees)))
         if aug.scale is not None:
@@ -279,7 +284,7 @@ def build_dataset(data: DataConfig, split: str, train: bool):
         num = p.num_train_scenes if split == "train" else p.num_val_scenes
         scenes = ProceduralIndoor(
             split, num, seed=p.seed, orientation=p.orientation, occlusion=p.occlusion, noise=p.noise,
-            density=p.density,
+            density=p.density, room_orientation=p.room_orientation, room_jitter_degrees=p.room_jitter_degrees,
         )
         return _Transformed(_Cached(scenes) if p.cache else scenes, transform)
     if data.dataset == "procedural_street":

@@ -12,8 +12,12 @@ points are clipped into them, so every foreground point lies inside its box.
 
 Orientation modes: "layout" (chairs face their table, wall objects stand against a wall facing
 into the room), "uniform" (any yaw), and the "unusual" split (chairs turned away from tables,
-wall objects turned to the wall or sideways). The whole room is turned by a random yaw, so box
-yaws take every value, not only multiples of 90 degrees.
+wall objects turned to the wall or sideways).
+
+Room orientation: "aligned" (default) keeps the walls on the axes up to a small uniform jitter
+(``room_jitter_degrees``), as ScanNet scans are roughly axis-aligned, so layout objects take yaws
+near multiples of 90 degrees; "random" turns the whole room by a uniform yaw, so box yaws take
+every value (this rewards scene-level equivariance).
 """
 
 from __future__ import annotations
@@ -535,6 +539,8 @@ class ProceduralIndoor(Dataset):
         noise: float = 0.01,
         density: float = 450.0,
         min_object_points: int = 30,
+        room_orientation: str = "aligned",
+        room_jitter_degrees: float = 5.0,
         transform=None,
     ):
         if split not in SPLITS:
@@ -545,6 +551,12 @@ class ProceduralIndoor(Dataset):
             raise ValueError(
                 "ProceduralIndoor: the 'unusual' split defines its own orientations; use orientation='layout'"
             )
+        if room_orientation not in ("aligned", "random"):
+            raise ValueError(
+                f"ProceduralIndoor: unknown room_orientation {room_orientation!r}; use 'aligned' or 'random'"
+            )
+        if not 0.0 <= room_jitter_degrees <= 180.0:
+            raise ValueError(f"ProceduralIndoor: room_jitter_degrees must be in [0, 180], got {room_jitter_degrees}")
         if num_scenes < 0 or noise < 0 or density <= 0:
             raise ValueError(
                 f"ProceduralIndoor: need num_scenes >= 0, noise >= 0, density > 0 "
@@ -554,6 +566,7 @@ class ProceduralIndoor(Dataset):
         self.mode = "unusual" if split == "unusual" else orientation
         self.occlusion, self.noise, self.density = occlusion, float(noise), float(density)
         self.min_object_points = int(min_object_points)
+        self.room_orientation, self.room_jitter_degrees = room_orientation, float(room_jitter_degrees)
         self.transform = transform
         self.classes = SCAN2CAD_CLASSES
 
@@ -616,8 +629,9 @@ class ProceduralIndoor(Dataset):
         instance = new_id[owner]
         points, instance = points[instance >= -1], instance[instance >= -1]
 
-        # turn the whole room by a random yaw, and shuffle the points
-        room_yaw = rng.uniform(-math.pi, math.pi)
+        # turn the whole room (by a uniform yaw, or a small jitter off the axes), shuffle the points
+        jitter = math.radians(self.room_jitter_degrees)
+        room_yaw = rng.uniform(-math.pi, math.pi) if self.room_orientation == "random" else rng.uniform(-jitter, jitter)
         rot = _rotation_2d(room_yaw)
         points[:, :2] = points[:, :2] @ rot.T
         boxes = boxes[kept]

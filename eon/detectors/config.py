@@ -86,6 +86,7 @@ class DetectorConfig:
     conf_threshold: float = 0.05
     nms_iou: float = 0.25
     per_class_proposals: bool = True
+    per_class_sizes: bool = True  # each per-class copy sized by its own class's size cluster (not in VoteNet)
 
     def __post_init__(self):
         if self.num_rotations < 1:
@@ -100,6 +101,8 @@ class DetectorConfig:
             raise ValueError("conf_threshold must be in [0, 1) and nms_iou in (0, 1]")
         if (self.oracle_orientation or self.oracle_segmentation) and self.detector != "eon_votenet":
             raise ValueError(f"oracles need a detector with suspension (eon_votenet), not {self.detector!r}")
+        if self.per_class_sizes and not self.per_class_proposals:
+            raise ValueError("per_class_sizes needs per_class_proposals: true (one box copy per class)")
 
     @property
     def seed_channels(self) -> int:

@@ -107,7 +107,8 @@ def build_detector(config: DetectorConfig, mean_sizes: Tensor) -> TensorDictSequ
     stages["resumption"] = Resumption(box_coder, n)
     if config.detector == "votenet_nocs":
         stages["nocs"] = NocsHead(config.aggregation_channels[-1])
-    stages["postprocess"] = PostProcess(config.conf_threshold, config.nms_iou, config.per_class_proposals)
+    stages["postprocess"] = PostProcess(
+        config.conf_threshold, config.nms_iou, config.per_class_proposals, config.per_class_sizes)
     return TensorDictSequential(stages)
 
 

@@ -1,9 +1,12 @@
 """Post-processing: scene-frame proposals to final detections (VoteNet's evaluation protocol).
 
 Class-aware oriented 3D NMS (IoU threshold 0.25) over the proposals, scored by objectness and
-labelled by their arg-max class; then, with ``per_class_proposals`` (VoteNet's default for
-evaluation), each kept box is emitted once per class with score objectness * P(class), and
-detections scoring below ``conf_threshold`` are dropped.
+labelled by their arg-max class; proposals whose objectness is not above ``conf_threshold`` are
+dropped (VoteNet's ``parse_predictions``: the threshold is on the objectness, not on the
+per-class score). With ``per_class_proposals`` (VoteNet's default for evaluation) each kept box is
+then emitted once per class with score objectness * P(class); with ``per_class_sizes`` that copy
+takes the size decoded with its own class's size cluster (an addition to VoteNet: the arg-max
+cluster decodes a bed proposal that the size head calls a chair at chair size in every copy).
 """
 
 from __future__ import annotations
@@ -16,18 +19,25 @@ from eon.geometry.nms import batched_nms_3d
 
 
 class PostProcess(TensorDictModuleBase):
-    """Reads (proposal, boxes) [B,R,7], (proposal, objectness) [B,R], (proposal, class_probs) [B,R,C].
+    """Reads (proposal, boxes) [B,R,7], (proposal, objectness) [B,R], (proposal, class_probs) [B,R,C]
+    and, with ``per_class_sizes``, (proposal, cluster_sizes) [B,R,C,3] (size clusters = classes).
 
     Writes (detection, boxes) [B,D,7], (detection, scores) [B,D], (detection, labels) long [B,D]
     and (detection, mask) bool [B,D], padded to D = R*C (per-class) or R, sorted by score.
     """
 
-    def __init__(self, conf_threshold: float = 0.05, nms_iou: float = 0.25, per_class_proposals: bool = True):
+    def __init__(self, conf_threshold: float = 0.05, nms_iou: float = 0.25, per_class_proposals: bool = True,
+                 per_class_sizes: bool = False):
         super().__init__()
+        if per_class_sizes and not per_class_proposals:
+            raise ValueError("per_class_sizes needs per_class_proposals (one box copy per class)")
         self.conf_threshold = conf_threshold
         self.nms_iou = nms_iou
         self.per_class_proposals = per_class_proposals
+        self.per_class_sizes = per_class_sizes
         self.in_keys = [("proposal", "boxes"), ("proposal", "objectness"), ("proposal", "class_probs")]
+        if per_class_sizes:
+            self.in_keys.append(("proposal", "cluster_sizes"))
         self.out_keys = [("detection", k) for k in ("boxes", "scores", "labels", "mask")]
 
     @torch.no_grad()
@@ -36,6 +46,11 @@ class PostProcess(TensorDictModuleBase):
         objectness_all = td["proposal", "objectness"].detach()
         probs_all = td["proposal", "class_probs"].detach()
         batch, num_regions, num_classes = probs_all.shape
+        if self.per_class_sizes:
+            sizes_all = td["proposal", "cluster_sizes"].detach()
+            if sizes_all.shape[-2] != num_classes:
+                raise ValueError(f"per_class_sizes needs one size cluster per class: {sizes_all.shape[-2]} clusters, "
+                                 f"{num_classes} classes")
         width = num_regions * num_classes if self.per_class_proposals else num_regions
         out_boxes = boxes_all.new_zeros(batch, width, 7)
         out_scores = boxes_all.new_zeros(batch, width)
@@ -44,17 +59,18 @@ class PostProcess(TensorDictModuleBase):
         for b in range(batch):
             labels = probs_all[b].argmax(dim=-1)
             keep = batched_nms_3d(boxes_all[b], objectness_all[b], labels, self.nms_iou)
+            keep = keep[objectness_all[b, keep] > self.conf_threshold]
             boxes = boxes_all[b, keep]
             if self.per_class_proposals:
-                scores = objectness_all[b, keep, None] * probs_all[b, keep]  # [n,C]
-                boxes = boxes.unsqueeze(1).expand(-1, num_classes, 7).reshape(-1, 7)
+                scores = (objectness_all[b, keep, None] * probs_all[b, keep]).reshape(-1)  # [n*C]
+                boxes = boxes.unsqueeze(1).expand(-1, num_classes, 7).clone()  # [n,C,7]
+                if self.per_class_sizes:
+                    boxes[..., 3:6] = sizes_all[b, keep]
+                boxes = boxes.reshape(-1, 7)
                 labels = torch.arange(num_classes, device=boxes.device).repeat(len(keep))
-                scores = scores.reshape(-1)
             else:
                 scores = objectness_all[b, keep]
                 labels = labels[keep]
-            passed = scores > self.conf_threshold
-            boxes, scores, labels = boxes[passed], scores[passed], labels[passed]
             order = torch.argsort(scores, descending=True, stable=True)
             n = len(order)
             out_boxes[b, :n] = boxes[order]

@@ -20,8 +20,9 @@ class Resumption(TensorDictModuleBase):
     """Reads (region, xyz), (region, orientation) and the region-frame (proposal, ...) keys.
 
     Writes (proposal, center) [B,R,3] scene frame (differentiable), (proposal, boxes) [B,R,7]
-    scene-frame boxes from the arg-max heading bin and size cluster, (proposal, objectness)
-    [B,R] and (proposal, class_probs) [B,R,C] probabilities.
+    scene-frame boxes from the arg-max heading bin and size cluster, (proposal, cluster_sizes)
+    [B,R,S,3] the size decoded with each of the S size clusters, (proposal, objectness) [B,R] and
+    (proposal, class_probs) [B,R,C] probabilities.
     """
 
     def __init__(self, box_coder: BoxCoder, num_rotations: int):
@@ -33,7 +34,7 @@ class Resumption(TensorDictModuleBase):
             ("proposal", k) for k in ("objectness_logits", "center_offset", "heading_logits",
                                       "heading_residuals", "size_logits", "size_residuals", "class_logits")
         ]
-        self.out_keys = [("proposal", "center"), ("proposal", "boxes"), ("proposal", "objectness"), ("proposal", "class_probs")]
+        self.out_keys = [("proposal", k) for k in ("center", "boxes", "cluster_sizes", "objectness", "class_probs")]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         orientation = td["region", "orientation"]
@@ -46,14 +47,17 @@ class Resumption(TensorDictModuleBase):
         yaw_region = self.box_coder.decode_heading(heading_bin.squeeze(-1), heading_res)
         yaw = wrap_angle(yaw_region + orientation.to(offset.dtype) * (TWO_PI / self.num_rotations))
 
-        size_cluster = td["proposal", "size_logits"].argmax(dim=-1)
+        # every cluster's size [B,R,S,3]; an untrained head can decode non-positive sizes, and
+        # boxes must stay valid for IoU/NMS
         residuals = td["proposal", "size_residuals"]
-        size_res = torch.gather(residuals, -2, size_cluster[..., None, None].expand(*size_cluster.shape, 1, 3)).squeeze(-2)
-        # an untrained head can decode non-positive sizes; boxes must stay valid for IoU/NMS
-        size = self.box_coder.decode_size(size_cluster, size_res).clamp_min(1e-3)
+        clusters = torch.arange(residuals.shape[-2], device=residuals.device)
+        cluster_sizes = self.box_coder.decode_size(clusters, residuals).clamp_min(1e-3)
+        size_cluster = td["proposal", "size_logits"].argmax(dim=-1)
+        size = torch.gather(cluster_sizes, -2, size_cluster[..., None, None].expand(*size_cluster.shape, 1, 3)).squeeze(-2)
 
         td.set(("proposal", "center"), centre)
         td.set(("proposal", "boxes"), torch.cat([centre, size, yaw.unsqueeze(-1)], dim=-1))
+        td.set(("proposal", "cluster_sizes"), cluster_sizes)
         td.set(("proposal", "objectness"), torch.softmax(td["proposal", "objectness_logits"], dim=-1)[..., 1])
         td.set(("proposal", "class_probs"), torch.softmax(td["proposal", "class_logits"], dim=-1))
         return td

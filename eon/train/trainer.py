@@ -38,6 +38,7 @@ import numpy as np
 import torch
 import yaml
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictSequential
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
@@ -169,6 +170,16 @@ class SeededScenes(Dataset):
         return self.dataset[index]
 
 
+def _stages_for_loss(model: nn.Module, loss_module: nn.Module) -> nn.Module:
+    """The stages of a TensorDictSequential that the loss needs (sharing their parameters):
+    post-processing (NMS) writes nothing a loss reads, so training skips it."""
+    if not isinstance(model, TensorDictSequential):
+        return model
+    produced = set(model.out_keys)
+    needed = [key for key in getattr(loss_module, "in_keys", []) if key in produced]
+    return model.select_subsequence(out_keys=needed) if needed else model
+
+
 class ModelWithLoss(nn.Module):
     """Runs the detector graph on a batch [B], then the loss; returns ``{loss name: scalar}``.
 
@@ -183,7 +194,9 @@ class ModelWithLoss(nn.Module):
         self.model, self.loss_module = model, loss_module
 
     def forward(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
-        self.model(batch)
+        # selected per call, not stored: a stored copy of the module tree would go stale when
+        # DDP's SyncBatchNorm conversion replaces modules
+        _stages_for_loss(self.model, self.loss_module)(batch)
         scalars = batch.copy()
         scalars.batch_size = torch.Size([])
         out = self.loss_module(scalars)

@@ -180,19 +180,36 @@ def _postprocess_td():
                       batch_size=[1])
 
 
-def test_postprocess_per_class_keeps_and_drops_and_applies_the_threshold():
-    out = PostProcess(conf_threshold=0.1, nms_iou=0.25, per_class_proposals=True)(_postprocess_td())
+def test_postprocess_per_class_keeps_and_drops_and_thresholds_the_objectness():
+    out = PostProcess(conf_threshold=0.05, nms_iou=0.25, per_class_proposals=True)(_postprocess_td())
     mask = out["detection", "mask"][0]
     assert mask.shape == (8,)  # R * C slots
     scores = out["detection", "scores"][0][mask]
     labels = out["detection", "labels"][0][mask]
     boxes = out["detection", "boxes"][0][mask]
-    # kept: A (0.9*0.8 = 0.72 class 0, 0.18 class 1), C (0.525 class 1, 0.175 class 0); B suppressed;
-    # D scores 0.06 / 0.04 and is below the threshold
-    torch.testing.assert_close(scores, torch.tensor([0.72, 0.525, 0.18, 0.175]))
-    assert labels.tolist() == [0, 1, 1, 0]
-    assert torch.equal(boxes[:, 1], torch.tensor([0.0, 0.05, 0.0, 0.05]))
-    assert not out["detection", "mask"][0][4:].any()
+    # kept: A (0.9*0.8 = 0.72 class 0, 0.18 class 1), C (0.525 class 1, 0.175 class 0), D
+    # (objectness 0.1 passes 0.05: both copies, 0.06 and 0.04 - VoteNet thresholds the objectness,
+    # not the per-class score); B suppressed
+    torch.testing.assert_close(scores, torch.tensor([0.72, 0.525, 0.18, 0.175, 0.06, 0.04]))
+    assert labels.tolist() == [0, 1, 1, 0, 0, 1]
+    assert torch.equal(boxes[:, 1], torch.tensor([0.0, 0.05, 0.0, 0.05, 5.0, 5.0]))
+    assert not mask[6:].any()
+    # a threshold above D's objectness drops both of its copies
+    out = PostProcess(conf_threshold=0.2, nms_iou=0.25, per_class_proposals=True)(_postprocess_td())
+    assert int(out["detection", "mask"][0].sum()) == 4
+
+
+def test_postprocess_per_class_sizes_gives_each_copy_its_class_size():
+    td = _postprocess_td()
+    sizes = torch.tensor([[1.0, 1.0, 1.0], [2.0, 3.0, 0.5]])  # class 0 cluster, class 1 cluster
+    td.set(("proposal", "cluster_sizes"), sizes.expand(1, 4, 2, 3).clone())
+    out = PostProcess(conf_threshold=0.05, per_class_proposals=True, per_class_sizes=True)(td)
+    mask = out["detection", "mask"][0]
+    labels = out["detection", "labels"][0][mask]
+    boxes = out["detection", "boxes"][0][mask]
+    torch.testing.assert_close(boxes[:, 3:6], sizes[labels])
+    with pytest.raises(ValueError, match="per_class_proposals"):
+        PostProcess(per_class_proposals=False, per_class_sizes=True)
 
 
 def test_postprocess_without_per_class_emits_one_labelled_box_each():
