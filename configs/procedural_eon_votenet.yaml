@@ -11,6 +11,10 @@ model:
   detector: eon_votenet
   backbone: kpconv
   num_rotations: 4
+  # 256 (VoteNet's default) not 64: with 64 FPS centres over mostly-background votes few objects
+  # get a proposal. Measured: VoteNet overfitting 2 rooms for 150 steps reaches mAP@0.25 0.60 with
+  # 256 vs 0.075 with 64 (tests/detectors/test_learning_health.py); at 720 steps on 240 rooms
+  # 36.7 vs 8.6 (issue 11's measurement, random-yaw rooms)
   num_proposals: 256
   kpconv:
     npoints: [1024, 512, 256, 64]
@@ -22,11 +26,14 @@ model:
   aggregation_channels: [64, 64, 64]
   seed_head_channels: [32, 32]
 train:
-  epochs: 6
+  # 66 epochs = 1980 steps: learning is still climbing at 2000 steps (issue 11: VoteNet 36.7 at 720
+  # steps, 63.6 at 1980 with this schedule); the 6 epochs shipped before stopped at 180 steps.
+  # The LR/BN steps are the 6-epoch schedule's scaled by 11, as bench/study.py scales them
+  epochs: 66
   batch_size: 8
   lr: 0.002
-  lr_decay_epochs: [5]
-  bn_momentum_step: 2
+  lr_decay_epochs: [55]
+  bn_momentum_step: 22
   log_every: 5
 eval:
   batch_size: 8

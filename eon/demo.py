@@ -26,6 +26,8 @@ from eon.pipeline import eval_datasets, evaluate_splits, load_detector, write_js
 from eon.train.checkpoint import load_checkpoint
 
 DEMO_CONFIGS = {"VoteNet": "demo_votenet", "EON-VoteNet": "demo_eon_votenet"}
+# what the demo should show (issue "detectors that learn"): val mAP@0.25, percent
+DEMO_TARGETS = {"VoteNet": 15.0, "EON-VoteNet": 30.0}
 
 
 def run_demo(out_dir: str | Path = "runs/demo", quick: bool = False) -> dict:
@@ -51,10 +53,12 @@ def run_demo(out_dir: str | Path = "runs/demo", quick: bool = False) -> dict:
             report.append("")
     headline = _headline(results, configs["EON-VoteNet"].data.eval_splits)
     report.append(headline)
+    report.append(_targets_line(results))
     steps = {m: load_checkpoint(out_dir / n / "checkpoints" / "last.pt")["step"] for m, n in DEMO_CONFIGS.items()}
     report.append(
-        f"budget: {steps['EON-VoteNet']} optimizer steps each (batch {configs['EON-VoteNet'].train.batch_size}); a few CPU "
-        "minutes are far from convergence, so absolute mAP is low - docs/results.md has longer budgets.")
+        f"budget: {steps['EON-VoteNet']} optimizer steps each (batch {configs['EON-VoteNet'].train.batch_size}), what fits "
+        "10 minutes on 2 CPU cores; both detectors are still early on their learning curves here, so mAP is low - "
+        "docs/results.md has longer budgets.")
     report.append(_equivariance_lines(detectors, configs))
     text = "\n".join(report)
     print(text)
@@ -107,6 +111,16 @@ def _headline(results: dict, splits) -> str:
             cells.append(f"{method} {_pct(r.get('mAP@0.25'))} @0.25 / {_pct(r.get('mAP@0.5'))} @0.5")
         lines.append(f"  {split:<8} " + " | ".join(cells))
     return "\n".join(lines)
+
+
+def _targets_line(results: dict) -> str:
+    """Whether each model reached the demo's target val mAP@0.25, said plainly."""
+    cells = []
+    for method, target in DEMO_TARGETS.items():
+        value = results[method].get("val", {}).get("mAP@0.25")
+        reached = value is not None and 100 * value >= target
+        cells.append(f"{method} {_pct(value).strip()} vs target {target:g} ({'met' if reached else 'NOT met'})")
+    return "val mAP@0.25 targets: " + "; ".join(cells)
 
 
 def _pct(value) -> str:

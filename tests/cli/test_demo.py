@@ -13,6 +13,7 @@ def test_quick_demo_trains_both_compares_and_records(tmp_path, capsys):
         assert set(method) == {"val", "unusual"}
         assert 0.0 <= method["val"]["mAP@0.25"] <= 1.0
     assert "procedural val split, AP@0.25" in out and "mAP summary" in out
+    assert "val mAP@0.25 targets: VoteNet" in out and "vs target 30" in out
     # the trained EON model keeps the contract exactly, the trained VoteNet does not
     assert "EON-VoteNet  worst box deviation" in out and "(exact)" in out and "(not equivariant)" in out
     assert (tmp_path / "demo.rrd").stat().st_size > 10_000
