@@ -163,3 +163,29 @@ def test_bad_arguments_raise_clear_errors():
         ProceduralIndoor("unusual", orientation="uniform")
     with pytest.raises(IndexError, match="out of range"):
         ProceduralIndoor("train", 2)[2]
+
+
+def test_room_orientation_turns_the_same_room_by_a_jitter_or_any_yaw():
+    import math
+
+    from eon.geometry.group import wrap_angle
+
+    axes = ProceduralIndoor("val", 4, room_orientation="aligned", room_jitter_degrees=0.0)
+    jittered = ProceduralIndoor("val", 4)  # default: aligned, 5 degrees
+    turned = ProceduralIndoor("val", 4, room_orientation="random")
+    turns = []
+    for i in range(4):
+        base = axes[i]["gt", "boxes"]
+        for other, limit in ((jittered, math.radians(5.0)), (turned, math.pi)):
+            boxes = other[i]["gt", "boxes"]
+            delta = wrap_angle(boxes[:, 6] - base[:, 6])
+            assert torch.allclose(delta, delta[0].expand_as(delta), atol=1e-5)  # one turn of the whole room
+            assert float(delta[0].abs()) <= limit + 1e-6
+            assert torch.allclose(boxes[:, :2].norm(dim=1), base[:, :2].norm(dim=1), atol=1e-4)  # about the origin
+            if other is turned:
+                turns.append(float(delta[0]))
+    assert max(abs(t) for t in turns) > math.radians(5.0)  # random rooms are not kept near the axes
+    with pytest.raises(ValueError, match="room_orientation"):
+        ProceduralIndoor("train", room_orientation="tilted")
+    with pytest.raises(ValueError, match="room_jitter_degrees"):
+        ProceduralIndoor("train", room_jitter_degrees=-1.0)
