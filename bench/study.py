@@ -78,9 +78,16 @@ def table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
+MAIN_CONFIGS = (("VoteNet", "procedural_votenet"), ("EON-VoteNet", "procedural_eon_votenet"))
+
+
+def curve_overrides(epochs: int) -> list[str]:
+    """The main comparison evaluates during training (six points), for its learning curve."""
+    return [f"eval.every_epochs={max(1, epochs // 6)}"]
+
+
 def section_main(args, out) -> str:
-    runs = {m: [run(c, s, args.epochs, out) for s in args.seeds]
-            for m, c in (("VoteNet", "procedural_votenet"), ("EON-VoteNet", "procedural_eon_votenet"))}
+    runs = {m: [run(c, s, args.epochs, out, curve_overrides(args.epochs)) for s in args.seeds] for m, c in MAIN_CONFIGS}
     lines = ["## EON-VoteNet vs VoteNet (paper Table 1)", ""]
     lines.append(f"Ours: procedural rooms, mean ± std over seeds {list(args.seeds)}; paper: ScanNetV2 val with "
                  "Scan2CAD labels. AP@0.25 per class (percent).")
@@ -101,11 +108,41 @@ def section_main(args, out) -> str:
     rows += [[f"{m} (paper)", f"{PAPER_MAP[m][0]:.1f}", f"{PAPER_MAP[m][1]:.1f}"] for m in ("VoteNet", "EON-VoteNet")]
     lines += [table(["Method", "mAP@0.25", "mAP@0.5"], rows), ""]
     lines += [section_contract(args, out), ""]
+    lines += [learning_curve(args, out), ""]
     meta = runs["EON-VoteNet"][0]["_meta"], runs["VoteNet"][0]["_meta"]
     lines.append(f"Budget per run: {meta[0]['steps']} steps (batch 8); training time EON-VoteNet "
                  f"{meta[0]['train_seconds']:.0f} s, VoteNet {meta[1]['train_seconds']:.0f} s (seed {args.seeds[0]}).")
     lines.append("")
     return "\n".join(lines), runs
+
+
+def learning_curve(args, out) -> str:
+    """mAP@0.25 (val / unusual) at every evaluation during training, per method, mean over the
+    seeds whose run has that step (from each run's eval.jsonl)."""
+    import json
+
+    curves = {}
+    for method, name in MAIN_CONFIGS:
+        by_step = {}
+        for seed in args.seeds:
+            path = out / f"{name}_s{seed}" / "eval.jsonl"
+            for line in path.read_text().splitlines() if path.is_file() else []:
+                record = json.loads(line)
+                by_step.setdefault(record["step"], []).append(record["results"])
+        curves[method] = by_step
+    steps = sorted(set().union(*(c.keys() for c in curves.values())))
+    if not steps:
+        return "Learning curve: no evaluations during training were recorded."
+    rows = []
+    for step in steps:
+        cells = [str(step)]
+        for split in ("val", "unusual"):
+            for method, _ in MAIN_CONFIGS:
+                results = curves[method].get(step, [])
+                cells.append(mean_std([r[split]["mAP@0.25"] for r in results if split in r]) if results else "-")
+        rows.append(cells)
+    header = ["step", *(f"{m} {split}" for split in ("val", "unusual") for m, _ in MAIN_CONFIGS)]
+    return f"Learning curve (mAP@0.25, percent, during training):\n\n{table(header, rows)}"
 
 
 def section_contract(args, out) -> str:
