@@ -284,7 +284,8 @@ HEADER = """# Results: the paper's claims on the procedural benchmark
 Produced by `{command}` (see `bench/study.py`). Every number below is measured by that command on
 this repository's procedural rooms (`eon.data.procedural`): 240 training rooms, 40 validation rooms
 and 40 rooms of the "unusual" split (objects at orientations unusual for the layout, the paper's
-"chairs facing the wall"), 4096 points per room, the CPU-sized KPConv backbone of
+"chairs facing the wall"), rooms axis-aligned up to a uniform 5-degree jitter as ScanNet scans are
+(`data.procedural.room_orientation: aligned`), 4096 points per room, 256 proposals, the CPU-sized KPConv backbone of
 `configs/procedural_eon_votenet.yaml`, {epochs} epochs at batch 8, seeds {seeds}. Both sides of
 every comparison share data, seeds, schedule and budget; nothing was tuned for either side. The
 paper's numbers are for ScanNetV2 with Scan2CAD labels at full scale (180 epochs, 40k points) and

@@ -13,8 +13,10 @@ before (its FPS centres over mostly-background votes miss most objects: 0.8% of 
 0.3 m of an object vs 3.1%), so 0.45 separates the two. Its median vote error falls to 0.65 of the
 seeds' distance to their centres (0.86 with 64 proposals), EON-VoteNet's to 0.755. EON-VoteNet
 reaches only 0.16 mAP@0.25 here (median heading error 70 degrees on its positive proposals vs
-VoteNet's 7): a known defect, recorded as a strict xfail so that fixing it turns the test red
-until the mark is removed.
+VoteNet's 7; its seeds' orientation is right for 70% of foreground seeds, its chair regions' for
+17%; with the ground-truth orientation oracle the heading error drops to 4 degrees and mAP rises
+to 0.25): it learns more slowly early on, recorded as a strict xfail so that fixing it turns the
+test red until the mark is removed.
 """
 
 from __future__ import annotations
