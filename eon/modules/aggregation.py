@@ -24,22 +24,43 @@ from eon.nn.mlp import SharedMLP
 from eon.ops import ball_query, farthest_point_sample, gather
 
 
-def region_orientation_mode(member_votes: Tensor, member_weight: Tensor, member_probs: Tensor) -> Tensor:
+def region_orientation_mode(
+    member_votes: Tensor, member_weight: Tensor, member_logits: Tensor, member_offsets: Tensor | None = None
+) -> Tensor:
     """Mode orientation of each region.
 
     member_votes [B,R,k,G]: each member's orientation as a one-hot of its g~ (uniform over exact
     ties, `eon.modules.suspension.orientation_weights`); member_weight bool [B,R,k]: members that
-    vote (valid foreground members); member_probs [B,R,k,G]: softmax of the members' orientation
-    logits. Returns long [B,R]: the bin with the most votes, ties broken by the larger summed
-    probability (a first-index tie break would not rotate with the scene). Regions without any
-    voting member take the mode over all their members.
+    vote (valid foreground members); member_logits [B,R,k,G]: the members' orientation logits.
+    Returns long [B,R]: the bin with the most votes, ties broken by the larger summed member
+    log-probability (the summed logits, which rank the bins the same way; summed in float64 from
+    exactly rolled logits, so the sums rotate with the scene bit for bit and exact ties are rare; a
+    first-index tie break would not rotate with the scene). Members whose logits are rotations of
+    each other (a symmetric object) still tie exactly: then ``member_offsets`` [B,R,k,3] (the
+    members' seeds from the region centre, scene frame) decide, by the larger sum of the
+    offsets' x in the bin's frame (where the members lie ahead), which rotates with the scene
+    too. Bins still exactly tied give the first bin of their cyclic run (the tied bin whose
+    predecessor is not tied); only several separate runs, or all G bins, fall back to the lowest
+    index. Regions without any voting member take the mode over all their members.
     """
     empty = ~member_weight.any(dim=-1, keepdim=True)
-    weight = (member_weight | empty).to(member_probs.dtype).unsqueeze(-1)  # [B,R,k,1]
-    counts = (member_votes * weight).sum(dim=-2)  # [B,R,G]
-    prob_sum = (member_probs * weight).sum(dim=-2)  # [B,R,G]
+    weight = (member_weight | empty).to(torch.float64).unsqueeze(-1)  # [B,R,k,1]
+    counts = (member_votes.to(torch.float64) * weight).sum(dim=-2)  # [B,R,G]
+    score = (member_logits.to(torch.float64) * weight).sum(dim=-2)  # [B,R,G]
     is_mode = counts == counts.amax(dim=-1, keepdim=True)
-    return prob_sum.masked_fill(~is_mode, -torch.inf).argmax(dim=-1)
+    best = score.masked_fill(~is_mode, -torch.inf)
+    tied = best == best.amax(dim=-1, keepdim=True)
+    if member_offsets is not None:
+        rotations = group_matrices(member_votes.shape[-1], torch.float64, member_offsets.device)  # [G,3,3]
+        offsets = member_offsets.to(torch.float64) * weight  # [B,R,k,3]
+        # x of R(g)^-1 d = R(g)[0,0] dx + R(g)[1,0] dy, summed over the members: [B,R,G]
+        ahead = offsets[..., 0].sum(dim=-1, keepdim=True) * rotations[:, 0, 0] + \
+            offsets[..., 1].sum(dim=-1, keepdim=True) * rotations[:, 1, 0]
+        ahead = ahead.masked_fill(~tied, -torch.inf)
+        tied = ahead == ahead.amax(dim=-1, keepdim=True)
+    run_start = tied & ~tied.roll(1, dims=-1)
+    choice = torch.where(run_start.any(dim=-1, keepdim=True), run_start, tied)
+    return choice.to(torch.uint8).argmax(dim=-1)  # the first True
 
 
 def check_sampling(sampling: str) -> None:
@@ -117,9 +138,10 @@ class VoteAggregation(TensorDictModuleBase):
         if self.use_orientation:
             valid = torch.arange(self.num_samples, device=members.device) < count.unsqueeze(-1)
             foreground = gather(td["seed", "foreground_prob"].detach(), members) > 0.5
-            probs = torch.softmax(td["seed", "orientation_logits"].detach(), dim=-1)
             orientation = region_orientation_mode(
-                gather(td["seed", "orientation_weights"], members), valid & foreground, gather(probs, members)
+                gather(td["seed", "orientation_weights"], members), valid & foreground,
+                gather(td["seed", "orientation_logits"].detach(), members),
+                gather(td["seed", "xyz"].detach(), members) - region_xyz.detach().unsqueeze(2),
             )
         else:
             orientation = torch.zeros(region_xyz.shape[:2], dtype=torch.long, device=region_xyz.device)

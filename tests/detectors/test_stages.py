@@ -92,15 +92,15 @@ def test_voting_rotates_the_object_frame_offset_back_by_the_seed_orientation():
     torch.testing.assert_close(out["vote", "features"].norm(dim=-1), torch.ones(1, 3))
 
 
-def _mode(bins, probs, weight=None):
+def _mode(bins, logits, weight=None):
     votes = torch.nn.functional.one_hot(torch.tensor(bins), G).float()[None, None]
-    probs = torch.tensor(probs)[None, None]
+    logits = torch.tensor(logits)[None, None]
     weight = torch.ones(1, 1, len(bins), dtype=torch.bool) if weight is None else torch.tensor(weight)[None, None]
-    return int(region_orientation_mode(votes, weight, probs)[0, 0])
+    return int(region_orientation_mode(votes, weight, logits)[0, 0])
 
 
-def _roll(bins, probs, m):
-    return [(b + m) % G for b in bins], torch.roll(torch.tensor(probs), m, dims=-1).tolist()
+def _roll(bins, logits, m):
+    return [(b + m) % G for b in bins], torch.roll(torch.tensor(logits), m, dims=-1).tolist()
 
 
 UNIFORM = [0.25, 0.25, 0.25, 0.25]
@@ -111,12 +111,35 @@ def test_region_orientation_mode_majority_wins_over_probabilities():
     assert _mode([1, 1, 2], probs) == 1
 
 
-def test_region_orientation_count_tie_is_broken_by_summed_probabilities_and_rolls_with_the_group():
-    # bins 1 and 3 each get one vote; bin 3 has the larger summed probability (not the first index)
+def test_region_orientation_count_tie_is_broken_by_summed_logits_and_rolls_with_the_group():
+    # bins 1 and 3 each get one vote; bin 3 has the larger summed logit (not the first index)
     probs = [[0.0, 0.5, 0.0, 0.5], [0.0, 0.1, 0.0, 0.9]]
     assert _mode([1, 3], probs) == 3
     for m in range(G):
         assert _mode(*_roll([1, 3], probs, m)) == (3 + m) % G
+
+
+def test_region_orientation_exact_tie_of_adjacent_bins_takes_the_run_start_and_rolls_with_the_group():
+    # bins 0 and 1 tie in votes and in summed logits: the first bin of the cyclic run {0, 1}
+    logits = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]]
+    assert _mode([0, 1], logits) == 0
+    for m in range(G):  # rolled by 3 the run is {3, 0}: its start is 3, not the lowest index 0
+        assert _mode(*_roll([0, 1], logits, m)) == m % G
+
+
+def test_region_orientation_opposite_tie_is_broken_by_where_the_members_lie_and_rolls_with_the_group():
+    from eon.geometry.group import rotate_points_by_element
+
+    # bins 0 and 2 tie in votes and summed logits (the members' logits are each other's turn by
+    # pi); the members lie on the -x side of the centre, i.e. ahead in bin 2's frame
+    logits = [[0.3, 0.1, 0.7, 0.2], [0.7, 0.2, 0.3, 0.1]]
+    offsets = torch.tensor([[-0.2, 0.05, 0.0], [-0.1, -0.02, 0.1]])
+    weight = torch.ones(1, 1, 2, dtype=torch.bool)
+    for m in range(G):
+        bins, rolled = _roll([0, 2], logits, m)
+        votes = torch.nn.functional.one_hot(torch.tensor(bins), G).float()[None, None]
+        turned = rotate_points_by_element(offsets[None], m, G)[None]
+        assert int(region_orientation_mode(votes, weight, torch.tensor(rolled)[None, None], turned)[0, 0]) == (2 + m) % G
 
 
 def test_region_orientation_ignores_non_voting_members_unless_none_votes():
