@@ -109,11 +109,30 @@ def section_main(args, out) -> str:
     lines += [table(["Method", "mAP@0.25", "mAP@0.5"], rows), ""]
     lines += [section_contract(args, out), ""]
     lines += [learning_curve(args, out), ""]
+    lines += [main_verdict(runs, len(args.seeds)), ""]
     meta = runs["EON-VoteNet"][0]["_meta"], runs["VoteNet"][0]["_meta"]
     lines.append(f"Budget per run: {meta[0]['steps']} steps (batch 8); training time EON-VoteNet "
                  f"{meta[0]['train_seconds']:.0f} s, VoteNet {meta[1]['train_seconds']:.0f} s (seed {args.seeds[0]}).")
     lines.append("")
     return "\n".join(lines), runs
+
+
+def main_verdict(runs: dict, num_seeds: int) -> str:
+    """The paper's two main claims, read off this section's numbers (mean over seeds)."""
+    def mean(method, split, key="mAP@0.25"):
+        return 100 * statistics.mean(r[split][key] for r in runs[method])
+
+    lines = ["Read off the tables above (mean over %d seed%s; with one seed, differences of a few points "
+             "are within seed noise):" % (num_seeds, "" if num_seeds == 1 else "s")]
+    for split, claim in (("val", "EON-VoteNet beats VoteNet (Table 1)"),
+                         ("unusual", "EON-VoteNet beats VoteNet on unusual object orientations")):
+        gaps = [mean("EON-VoteNet", split, k) - mean("VoteNet", split, k) for k in ("mAP@0.25", "mAP@0.5")]
+        holds = "holds" if min(gaps) > 0 else ("does not hold" if max(gaps) < 0 else "mixed")
+        lines.append(f"- {claim}: {holds} here, EON - VoteNet = {gaps[0]:+.1f} mAP@0.25, {gaps[1]:+.1f} mAP@0.5.")
+    drops = {m: mean(m, "val") - mean(m, "unusual") for m in runs}
+    lines.append(f"- Drop from val to unusual rooms (mAP@0.25): VoteNet {drops['VoteNet']:.1f}, "
+                 f"EON-VoteNet {drops['EON-VoteNet']:.1f}.")
+    return "\n".join(lines)
 
 
 def learning_curve(args, out) -> str:
