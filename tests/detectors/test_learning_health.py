@@ -12,11 +12,13 @@ reaches mAP@0.25 0.60 with the shipped 256 proposals and 0.075 with the 64 propo
 before (its FPS centres over mostly-background votes miss most objects: 0.8% of proposals within
 0.3 m of an object vs 3.1%), so 0.45 separates the two. Its median vote error falls to 0.65 of the
 seeds' distance to their centres (0.86 with 64 proposals), EON-VoteNet's to 0.755. EON-VoteNet
-reaches only 0.16 mAP@0.25 here (median heading error 70 degrees on its positive proposals vs
-VoteNet's 7; its seeds' orientation is right for 70% of foreground seeds, its chair regions' for
-17%; with the ground-truth orientation oracle the heading error drops to 4 degrees and mAP rises
-to 0.25): it learns more slowly early on, recorded as a strict xfail so that fixing it turns the
-test red until the mark is removed.
+reaches only 0.16 mAP@0.25 here at 150 steps (median heading error 70 degrees on its positive
+proposals vs VoteNet's 7; 70% of its foreground seeds have the right orientation bin, its chair
+regions 17%; with the ground-truth orientation oracle the heading error is 4 degrees) and 0.43 at
+300 steps (orientation right for 90% of foreground seeds, heading error 12 degrees): it starts
+later, because its orientation head has to learn before its region frames mean anything. (On the
+240 training rooms it is ahead of VoteNet from step 240 on: docs/results.md.) Recorded as a strict
+xfail so that a faster start turns the test red until the mark is removed.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ OVERFIT_POINTS = 2048
 OVERFIT_STEPS = 150
 OVERFIT_MAP = 0.45
 EON_OVERFIT = pytest.mark.xfail(
-    strict=True, reason="EON-VoteNet overfits 2 rooms to only 0.16 mAP@0.25 in 150 steps (heading error ~70 deg)")
+    strict=True, reason="EON-VoteNet starts later: 0.16 mAP@0.25 on 2 rooms at 150 steps, 0.43 at 300 (orientation head)")
 
 
 def _overfit_config(name: str):
