@@ -3,8 +3,8 @@
 Region centres are picked by FPS on the votes (``sampling="vote_fps"``, VoteNet's default) or on
 the seeds (``"seed_fps"``); members are the votes within ``radius`` (ball query, reference
 semantics). The region orientation h~ is the mode of the members' orientations g~ over the
-foreground members (all members when none is foreground), ties broken by the members' summed
-orientation probabilities; member offsets are expressed in the region frame (rotated by h~^-1)
+foreground members (all members when none is foreground), ties broken in ways that rotate with
+the scene (`region_orientation_mode`); member offsets are expressed in the region frame (rotated by h~^-1)
 before the shared MLP and max-pool, so region features are invariant. With orientation 0
 everywhere (VoteNet, ION) this is VoteNet's vote aggregation.
 """
@@ -25,7 +25,8 @@ from eon.ops import ball_query, farthest_point_sample, gather
 
 
 def region_orientation_mode(
-    member_votes: Tensor, member_weight: Tensor, member_logits: Tensor, member_offsets: Tensor | None = None
+    member_votes: Tensor, member_weight: Tensor, member_logits: Tensor, member_offsets: Tensor | None = None,
+    region_offsets: Tensor | None = None,
 ) -> Tensor:
     """Mode orientation of each region.
 
@@ -39,9 +40,13 @@ def region_orientation_mode(
     each other (a symmetric object) still tie exactly: then ``member_offsets`` [B,R,k,3] (the
     members' seeds from the region centre, scene frame) decide, by the larger sum of the
     offsets' x in the bin's frame (where the members lie ahead), which rotates with the scene
-    too. Bins still exactly tied give the first bin of their cyclic run (the tied bin whose
-    predecessor is not tied); only several separate runs, or all G bins, fall back to the lowest
-    index. Regions without any voting member take the mode over all their members.
+    too. A region that is itself symmetric (say one member with a 2-fold symmetric neighbourhood
+    and no offset) has nothing inside it to tell its tied bins apart: ``region_offsets`` [B,R,3]
+    (the region centre from the scene's seed centroid, scene frame) decide next the same way, by
+    where the region lies ahead of the scene's centre. Bins still exactly tied give the first bin
+    of their cyclic run (the tied bin whose predecessor is not tied); only several separate runs,
+    or all G bins, fall back to the lowest index. Regions without any voting member take the mode
+    over all their members.
     """
     empty = ~member_weight.any(dim=-1, keepdim=True)
     weight = (member_weight | empty).to(torch.float64).unsqueeze(-1)  # [B,R,k,1]
@@ -50,12 +55,15 @@ def region_orientation_mode(
     is_mode = counts == counts.amax(dim=-1, keepdim=True)
     best = score.masked_fill(~is_mode, -torch.inf)
     tied = best == best.amax(dim=-1, keepdim=True)
+    rotations = group_matrices(member_votes.shape[-1], torch.float64, member_votes.device)  # [G,3,3]
+    directions = []
     if member_offsets is not None:
-        rotations = group_matrices(member_votes.shape[-1], torch.float64, member_offsets.device)  # [G,3,3]
-        offsets = member_offsets.to(torch.float64) * weight  # [B,R,k,3]
-        # x of R(g)^-1 d = R(g)[0,0] dx + R(g)[1,0] dy, summed over the members: [B,R,G]
-        ahead = offsets[..., 0].sum(dim=-1, keepdim=True) * rotations[:, 0, 0] + \
-            offsets[..., 1].sum(dim=-1, keepdim=True) * rotations[:, 1, 0]
+        directions.append((member_offsets.to(torch.float64) * weight).sum(dim=-2))  # [B,R,3], summed over members
+    if region_offsets is not None:
+        directions.append(region_offsets.to(torch.float64))
+    for d in directions:
+        # x of R(g)^-1 d = R(g)[0,0] dx + R(g)[1,0] dy: [B,R,G]
+        ahead = d[..., 0:1] * rotations[:, 0, 0] + d[..., 1:2] * rotations[:, 1, 0]
         ahead = ahead.masked_fill(~tied, -torch.inf)
         tied = ahead == ahead.amax(dim=-1, keepdim=True)
     run_start = tied & ~tied.roll(1, dims=-1)
@@ -142,6 +150,7 @@ class VoteAggregation(TensorDictModuleBase):
                 gather(td["seed", "orientation_weights"], members), valid & foreground,
                 gather(td["seed", "orientation_logits"].detach(), members),
                 gather(td["seed", "xyz"].detach(), members) - region_xyz.detach().unsqueeze(2),
+                region_xyz.detach() - td["seed", "xyz"].detach().mean(dim=1, keepdim=True),
             )
         else:
             orientation = torch.zeros(region_xyz.shape[:2], dtype=torch.long, device=region_xyz.device)

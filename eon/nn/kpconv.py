@@ -9,6 +9,13 @@ Kernel point disposition (fixed, deterministic, no random state): one point at t
 ``num_kernel_points - 1`` points on the sphere of radius ``0.66 * radius``, placed by the golden
 angle spiral (point i at height ``z_i = 1 - (2i + 1) / M`` and azimuth ``i * pi * (3 - sqrt(5))``).
 The spiral spreads the points nearly uniformly without an optimisation step.
+
+The equivariant lift uses a disposition closed under C_N where the count allows one (the centre,
+0-2 poles and rings of N points: N=4 with 15 points is the centre, both poles and 3 rings of 4).
+Rotating a closed disposition by g only permutes its points, so ``h(g^-1 x - p_k) = h(x -
+p_{sigma_g(k)})``: one influence per neighbourhood serves every branch (exact for multiples of
+90 degrees): each branch reads its columns permuted. Other counts keep the spiral and compute
+the influence once per branch.
 """
 
 from __future__ import annotations
@@ -24,28 +31,64 @@ KERNEL_SHELL_FRACTION = 0.66
 EXTENT_DIVISOR = 2.5
 
 
-def kernel_point_disposition(radius: float, num_kernel_points: int = 15) -> Tensor:
-    """[K,3] kernel points: the centre, then K-1 golden-spiral points at ``0.66 * radius``."""
+def kernel_point_disposition(radius: float, num_kernel_points: int = 15, num_rotations: int = 1) -> Tensor:
+    """[K,3] kernel points: the centre, then K-1 points on the sphere of ``0.66 * radius``.
+
+    The shell is the golden spiral, or with ``num_rotations`` N > 1 and K-1 = poles + N * rings
+    (0 <= poles <= 2) the C_N-closed disposition: the poles, then rings of N points (ring r at
+    the spiral's height and azimuth for r rings, turned by every element of C_N).
+    """
     if num_kernel_points < 1:
         raise ValueError(f"num_kernel_points must be >= 1, got {num_kernel_points}")
     if not radius > 0:
         raise ValueError(f"KPConv radius must be positive, got {radius}")
+    if num_rotations < 1:
+        raise ValueError(f"num_rotations must be >= 1, got {num_rotations}")
     shell = num_kernel_points - 1
-    points = [[0.0, 0.0, 0.0]]
+    poles = shell % num_rotations if num_rotations > 1 else None
+    if poles is None or poles > 2 or shell - poles == 0:
+        points = [[0.0, 0.0, 0.0], *_golden_spiral(shell)]
+        return torch.tensor(points, dtype=torch.float32) * (KERNEL_SHELL_FRACTION * radius)
+    points = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0]][: 1 + poles], dtype=torch.float32)
+    rings = torch.tensor(_golden_spiral((shell - poles) // num_rotations), dtype=torch.float32)
+    turned = [rotate_points_by_element(rings, g, num_rotations) for g in range(num_rotations)]
+    points = torch.cat([points, torch.stack(turned, dim=1).reshape(-1, 3)])  # ring by ring, g inner
+    return points * (KERNEL_SHELL_FRACTION * radius)
+
+
+def _golden_spiral(count: int) -> list[list[float]]:
     golden_angle = math.pi * (3.0 - math.sqrt(5.0))
-    for i in range(shell):
-        z = 1.0 - (2.0 * i + 1.0) / shell
+    points = []
+    for i in range(count):
+        z = 1.0 - (2.0 * i + 1.0) / count
         r = math.sqrt(max(0.0, 1.0 - z * z))
         points.append([r * math.cos(i * golden_angle), r * math.sin(i * golden_angle), z])
-    return torch.tensor(points, dtype=torch.float32) * (KERNEL_SHELL_FRACTION * radius)
+    return points
+
+
+def kernel_permutation(kernel_points: Tensor, num_rotations: int) -> Tensor | None:
+    """[N,K] long ``sigma`` with ``g . p_k = p_{sigma[g, k]}``, or None when the kernel points
+    [K,3] are not closed under C_N (matched to 1e-6 of the radius; bitwise for multiples of 90
+    degrees)."""
+    scale = float(kernel_points.norm(dim=-1).max().clamp_min(1e-12))
+    rows = []
+    for g in range(num_rotations):
+        d = torch.cdist(rotate_points_by_element(kernel_points, g, num_rotations).double(), kernel_points.double())
+        nearest = d.min(dim=1)
+        if bool((nearest.values > 1e-6 * scale).any()) or nearest.indices.unique().numel() != len(kernel_points):
+            return None
+        rows.append(nearest.indices)
+    return torch.stack(rows)
 
 
 def kernel_influence(rel_xyz: Tensor, kernel_points: Tensor, extent: float) -> Tensor:
-    """Linear influence [..., n, K] of kernel points [K,3] on relative positions [..., n, 3]."""
+    """Linear influence [..., K, n] of kernel points [K,3] on relative positions [..., n, 3]
+    (kernel-major: the layout the contraction over neighbours reads)."""
     # squared distance from coordinate differences, so exact rotations give identical values
-    d2 = (rel_xyz[..., 0:1] - kernel_points[:, 0]) ** 2
-    d2 = d2 + (rel_xyz[..., 1:2] - kernel_points[:, 1]) ** 2
-    d2 = d2 + (rel_xyz[..., 2:3] - kernel_points[:, 2]) ** 2
+    rel = rel_xyz.unsqueeze(-3)  # [..., 1, n, 3]
+    d2 = (rel[..., 0] - kernel_points[:, 0:1]) ** 2
+    d2 = d2 + (rel[..., 1] - kernel_points[:, 1:2]) ** 2
+    d2 = d2 + (rel[..., 2] - kernel_points[:, 2:3]) ** 2
     # the clamp keeps the gradient finite when a neighbour sits exactly on a kernel point
     return torch.clamp(1.0 - torch.sqrt(d2.clamp_min(1e-20)) / extent, min=0.0)
 
@@ -84,11 +127,18 @@ class KPConv(nn.Module):
                 f"KPConv expects {self.in_channels} input feature channels, got {neighbor_features.shape[-1]}"
             )
 
-    def _convolve(self, rel_xyz: Tensor, features: Tensor, valid_mask: Tensor | None, kernel_points: Tensor) -> Tensor:
-        influence = kernel_influence(rel_xyz, kernel_points, self.extent)  # [..., n, K]
+    def _contract(self, influence: Tensor, features: Tensor, valid_mask: Tensor | None,
+                  branch_order: Tensor | None = None) -> Tensor:
+        """sum_n sum_k influence[k,n] W_k f_n: influence [..., K, n], features [..., n, Cin] -> [..., Cout].
+
+        With ``branch_order`` [G,K] branch g weights kernel row ``branch_order[g, k]`` by W_k
+        (-> [..., G, Cout]): the lift reads one weighted feature in every branch's order.
+        """
         if valid_mask is not None:
-            influence = influence * valid_mask.unsqueeze(-1).to(influence.dtype)
-        weighted = influence.transpose(-1, -2) @ features  # [..., K, Cin]
+            influence = influence * valid_mask.unsqueeze(-2).to(influence.dtype)
+        weighted = influence @ features  # [..., K, Cin]
+        if branch_order is not None:
+            weighted = weighted.index_select(-2, branch_order.reshape(-1)).unflatten(-2, branch_order.shape)
         return weighted.flatten(-2) @ self.weight.reshape(-1, self.out_channels)
 
     def forward(self, rel_xyz: Tensor, neighbor_features: Tensor, valid_mask: Tensor | None = None) -> Tensor:
@@ -97,14 +147,16 @@ class KPConv(nn.Module):
             raise ValueError(
                 f"KPConv rel_xyz {list(rel_xyz.shape)} and features {list(neighbor_features.shape)} disagree"
             )
-        return self._convolve(rel_xyz, neighbor_features, valid_mask, self.kernel_points)
+        return self._contract(kernel_influence(rel_xyz, self.kernel_points, self.extent), neighbor_features, valid_mask)
 
 
 class EquivariantKPConv(KPConv):
     """C_N-equivariant KPConv: branch g is the plain KPConv on the neighbourhood rotated by g^-1.
 
     The same weights serve every branch (no copy). Rotating the input by g^-1 is the same as
-    rotating the kernel points by g (paper eq. 1).
+    rotating the kernel points by g (paper eq. 1); with a C_N-closed disposition (see the module
+    docstring) that is a permutation ``sigma_g`` of the kernel points, so the influence is computed
+    once and branch g reads its columns in the order ``sigma_g``.
 
     forward(rel_xyz [B,S,n,3], neighbor_features [B,S,n,Cin,G] (or plain [B,S,n,Cin]: the
     first-layer lift, the same features for every branch), valid_mask [B,S,n] optional)
@@ -118,23 +170,38 @@ class EquivariantKPConv(KPConv):
         if num_rotations < 1:
             raise ValueError(f"num_rotations must be >= 1, got {num_rotations}")
         self.num_rotations = num_rotations
+        self.kernel_points = kernel_point_disposition(radius, num_kernel_points, num_rotations)
+        self.register_buffer("sigma", kernel_permutation(self.kernel_points, num_rotations), persistent=False)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        expected = self.kernel_points.clone()
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        if not torch.equal(self.kernel_points, expected):
+            raise ValueError(
+                f"{prefix}kernel_points in the checkpoint differ from this layer's C_{self.num_rotations} kernel "
+                "disposition: the checkpoint was written by an older EON; retrain it"
+            )
 
     def forward(self, rel_xyz: Tensor, neighbor_features: Tensor, valid_mask: Tensor | None = None) -> Tensor:
         g_count = self.num_rotations
-        if neighbor_features.dim() == rel_xyz.dim() + 1:
-            if neighbor_features.shape[-1] != g_count:
-                raise ValueError(
-                    f"EquivariantKPConv expects a group axis of size {g_count}, got {list(neighbor_features.shape)}"
-                )
-            features = neighbor_features.movedim(-1, -3)  # [B,S,G,n,Cin]
-        else:
-            features = neighbor_features.unsqueeze(-3)  # lift: [B,S,1,n,Cin], broadcast over branches
-        self._check(rel_xyz, features)
-        if rel_xyz.shape[:-2] != features.shape[:-3] or rel_xyz.shape[-2] != features.shape[-2]:
+        lifted = neighbor_features.dim() == rel_xyz.dim()
+        if not lifted and neighbor_features.shape[-1] != g_count:
+            raise ValueError(
+                f"EquivariantKPConv expects a group axis of size {g_count}, got {list(neighbor_features.shape)}"
+            )
+        self._check(rel_xyz, neighbor_features if lifted else neighbor_features[..., 0])
+        if rel_xyz.shape[:-1] != neighbor_features.shape[: rel_xyz.dim() - 1]:
             raise ValueError(
                 f"EquivariantKPConv rel_xyz {list(rel_xyz.shape)} and features {list(neighbor_features.shape)} disagree"
             )
-        rotated = torch.stack([rotate_points_by_element(rel_xyz, -g, g_count) for g in range(g_count)], dim=-3)
+        if self.sigma is None:  # not closed under C_N: the kernel influence of every rotated neighbourhood
+            rotated = torch.stack([rotate_points_by_element(rel_xyz, -g, g_count) for g in range(g_count)], dim=-3)
+            influence = kernel_influence(rotated, self.kernel_points, self.extent)  # [B,S,G,K,n]
+        else:  # branch g reads kernel point k's influence at sigma_g(k): one influence serves all
+            influence = kernel_influence(rel_xyz, self.kernel_points, self.extent)  # [B,S,K,n], scene frame
+            if lifted:  # every branch weights the same features: permute after the contraction over n
+                return self._contract(influence, neighbor_features, valid_mask, self.sigma).movedim(-2, -1)
+            influence = influence.index_select(-2, self.sigma.reshape(-1)).unflatten(-2, (g_count, -1))  # [B,S,G,K,n]
+        features = neighbor_features.unsqueeze(-3) if lifted else neighbor_features.movedim(-1, -3)  # [B,S,G|1,n,Cin]
         mask = None if valid_mask is None else valid_mask.unsqueeze(-2)  # [B,S,1,n]
-        out = self._convolve(rotated, features, mask, self.kernel_points)  # [B,S,G,Cout]
-        return out.movedim(-2, -1)
+        return self._contract(influence, features, mask).movedim(-2, -1)  # [B,S,Cout,G]

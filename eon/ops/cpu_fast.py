@@ -1,14 +1,13 @@
-"""Fast CPU implementations (numpy / scipy) of FPS, ball query and k-NN for one float32 cloud.
+"""Fast CPU implementations (numba / numpy / scipy) of FPS, ball query and k-NN for one float32 cloud.
 
 Each returns exactly the indices of the pure torch path: candidates may come from a k-d tree
 (double precision), but selection always uses float32 squared distances computed as
 ``(dx*dx + dy*dy) + dz*dz`` (the torch formula, bit for bit) with the same tie rules.
-scipy is imported inside the functions so that ``import eon`` stays light.
+numba and scipy are imported inside the functions so that ``import eon`` stays light; numba caches
+its compiled kernels next to this file.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
@@ -16,55 +15,87 @@ import numpy as np
 # the exact ones, so this is far more than enough; extra candidates are filtered out exactly.
 _SLACK = 1e-5
 
-
-def farthest_point_sample_np(xyz: np.ndarray, n: int, block: int = 512) -> np.ndarray:
+def farthest_point_sample_np(xyz: np.ndarray, n: int, block: int = 64) -> np.ndarray:
     """FPS of one float32 cloud [P,3] -> int64 [n], starting at 0, ties to the lowest index.
 
-    Exact FPS with local updates: when point c is picked with min-distance dmax (the current
-    maximum), only points closer than sqrt(dmax) to c can get a smaller min-distance, and they lie
-    in a window of the points sorted along the widest axis. Each point's float32 min-distance sits
-    in the high word of an int64 key whose low word is ``0xFFFFFFFF - index``, so the int64 argmax
-    is the farthest point with ties to the lowest index; block maxima make that argmax cheap.
+    Exact FPS with local updates, compiled by numba: when point c is picked with min-distance
+    dmax (the current maximum), only points closer than sqrt(dmax) to c can get a smaller
+    min-distance, and they lie in a window of the points sorted along the widest axis. Each block
+    of ``block`` sorted points keeps its best (distance, index), so a pick scans the window, the
+    blocks it touched and the block maxima instead of every point.
     """
-    num = xyz.shape[0]
     axis = int(np.argmax(xyz.max(0) - xyz.min(0)))
     order = np.argsort(xyz[:, axis], kind="stable")
-    xs = xyz[order]
-    x0, x1, x2 = (np.ascontiguousarray(xs[:, i]) for i in range(3))
+    xs = np.ascontiguousarray(xyz[order], dtype=np.float32)
     sorted_axis = xs[:, axis].astype(np.float64)
-    num_blocks = -(-num // block)
-    key = np.full(num_blocks * block, -1, np.int64)  # padding never wins the argmax
-    key[:num] = 0xFFFFFFFF - order.astype(np.int64)
-    assert np.little_endian, "the packed FPS key assumes a little-endian machine"
-    dist = key.view(np.float32)[1::2]  # high words seen as float32 distances
-    dist[:num] = np.inf
-    key_blocks = key.reshape(num_blocks, block)
-    block_max = key_blocks.max(1)
-    out = np.zeros(n, np.int64)
-    j = int(np.flatnonzero(order == 0)[0])
-    for i in range(1, n):
-        # a window wider than sqrt(dmax) only adds points whose distance will not change
-        c = sorted_axis[j]
-        r = math.sqrt(dist[j]) * (1.0 + 1e-3) + 1e-9 * (abs(c) + 1.0)
-        lo = int(sorted_axis.searchsorted(c - r, "left"))
-        hi = int(sorted_axis.searchsorted(c + r, "right"))
-        t = x0[lo:hi] - x0[j]
-        t *= t
-        u = x1[lo:hi] - x1[j]
-        u *= u
-        t += u
-        u = x2[lo:hi] - x2[j]
-        u *= u
-        t += u
-        window = dist[lo:hi]
-        np.minimum(window, t, out=window)
-        b0, b1 = lo // block, (hi - 1) // block + 1
-        key_blocks[b0:b1].max(1, out=block_max[b0:b1])
-        b = int(block_max.argmax())
-        j = b * block + int(key_blocks[b].argmax())
-        out[i] = order[j]
-    return out
+    start = int(np.flatnonzero(order == 0)[0])
+    return _fps_kernel()(xs, sorted_axis, order.astype(np.int64), start, int(n), int(block))
 
+_FPS_KERNEL = None
+
+def _fps_kernel():
+    global _FPS_KERNEL
+    if _FPS_KERNEL is None:
+        from numba import njit
+
+        # no fastmath: the squared distance must be the float32 ``(dx*dx + dy*dy) + dz*dz``
+        _FPS_KERNEL = njit(cache=True, nogil=True)(_fps_sorted)
+    return _FPS_KERNEL
+
+def _fps_sorted(xs, sorted_axis, order, start, n, block):  # pragma: no cover - compiled by numba
+    num = xs.shape[0]
+    num_blocks = (num + block - 1) // block
+    dist = np.full(num, np.inf, np.float32)
+    best_d = np.full(num_blocks, np.inf, np.float32)  # per block: largest min-distance ...
+    best_i = np.zeros(num_blocks, np.int64)  # ... and the lowest original index holding it
+    for b in range(num_blocks):
+        lo_b = b * block
+        hi_b = min(num, lo_b + block)
+        m = order[lo_b]
+        for q in range(lo_b + 1, hi_b):
+            if order[q] < m:
+                m = order[q]
+        best_i[b] = m
+    position = np.empty(num, np.int64)  # original index -> sorted position
+    for q in range(num):
+        position[order[q]] = q
+    out = np.zeros(n, np.int64)
+    j = start
+    for i in range(1, n):
+        c = sorted_axis[j]
+        r = np.sqrt(np.float64(dist[j])) * (1.0 + 1e-3) + 1e-9 * (abs(c) + 1.0)
+        lo = np.searchsorted(sorted_axis, c - r, "left")
+        hi = np.searchsorted(sorted_axis, c + r, "right")
+        x0, x1, x2 = xs[j, 0], xs[j, 1], xs[j, 2]
+        for q in range(lo, hi):
+            dx = xs[q, 0] - x0
+            dy = xs[q, 1] - x1
+            dz = xs[q, 2] - x2
+            d = (dx * dx + dy * dy) + dz * dz
+            if d < dist[q]:
+                dist[q] = d
+        for b in range(lo // block, (hi - 1) // block + 1):
+            lo_b = b * block
+            hi_b = min(num, lo_b + block)
+            bd = dist[lo_b]
+            bi = order[lo_b]
+            for q in range(lo_b + 1, hi_b):
+                d = dist[q]
+                if d > bd or (d == bd and order[q] < bi):
+                    bd = d
+                    bi = order[q]
+            best_d[b] = bd
+            best_i[b] = bi
+        bd = best_d[0]
+        bi = best_i[0]
+        for b in range(1, num_blocks):
+            d = best_d[b]
+            if d > bd or (d == bd and best_i[b] < bi):
+                bd = d
+                bi = best_i[b]
+        out[i] = bi
+        j = position[bi]
+    return out
 
 def ball_query_np(xyz: np.ndarray, centers: np.ndarray, r2: np.float32, radius: float, k: int,
                   pair_budget: int = 1 << 22) -> tuple[np.ndarray, np.ndarray]:
@@ -111,7 +142,6 @@ def ball_query_np(xyz: np.ndarray, centers: np.ndarray, r2: np.float32, radius: 
         idx[s0:s1] = np.where(np.arange(k) < cnt[:, None], block, block[:, :1])
         count[s0:s1] = cnt
     return idx, count
-
 
 def knn_np(xyz: np.ndarray, query: np.ndarray, k: int, extra: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """k nearest of one cloud: xyz [P,3], query [Q,3] -> (idx int64 [Q,k], exact bool [Q]).

@@ -142,6 +142,23 @@ def test_region_orientation_opposite_tie_is_broken_by_where_the_members_lie_and_
         assert int(region_orientation_mode(votes, weight, torch.tensor(rolled)[None, None], turned)[0, 0]) == (2 + m) % G
 
 
+def test_region_orientation_of_a_symmetric_region_is_broken_by_where_it_lies_in_the_scene():
+    from eon.geometry.group import rotate_points_by_element
+
+    # one member at the centre whose logits tie bins 0 and 2 exactly (a 2-fold symmetric
+    # neighbourhood): nothing in the region tells them apart; the region lies on the scene's -x side
+    logits = [[0.4, 0.1, 0.4, 0.2]]
+    weight = torch.ones(1, 1, 1, dtype=torch.bool)
+    zero = torch.zeros(1, 1, 1, 3)
+    where = torch.tensor([[-1.5, 0.25, 0.3]])
+    for m in range(G):
+        bins, rolled = _roll([0], logits, m)
+        votes = torch.tensor([[0.5, 0.0, 0.5, 0.0]]).roll(m, dims=-1)[None, None]
+        turned = rotate_points_by_element(where[None], m, G)
+        got = region_orientation_mode(votes, weight, torch.tensor(rolled)[None, None], zero, turned)
+        assert int(got[0, 0]) == (2 + m) % G
+
+
 def test_region_orientation_ignores_non_voting_members_unless_none_votes():
     probs = [UNIFORM, UNIFORM, UNIFORM]
     assert _mode([2, 0, 0], probs, [True, False, False]) == 2
