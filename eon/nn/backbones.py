@@ -25,7 +25,7 @@ from eon.nn.kpconv import EquivariantKPConv
 from eon.nn.pointnet2 import (
     EquivariantFeaturePropagation, EquivariantSetAbstraction, MultiScaleSetAbstraction, sample_and_group,
 )
-from eon.ops import ball_query, gather, three_interpolate
+from eon.ops import ball_query, gather, gather_by_branch, three_interpolate
 
 
 class Level(NamedTuple):
@@ -45,8 +45,8 @@ def count_parameters(module: nn.Module) -> int:
 class KPConvBlock(nn.Module):
     """KPConv (equivariant when num_rotations > 1) -> BatchNorm -> activation -> group mix.
 
-    forward(rel_xyz [B,S,k,3], neighbor_features [B,S,k,C,G] or plain [B,S,k,C], valid_mask
-    [B,S,k]) -> [B,S,C',G].
+    forward(rel_xyz [B,S,k,3], neighbor_features [B,S,G,k,C] (branch-major) or plain [B,S,k,C],
+    valid_mask [B,S,k]) -> [B,S,C',G].
     """
 
     def __init__(self, in_channels, out_channels, radius, num_rotations, activation, num_kernel_points=15):
@@ -67,6 +67,11 @@ def _valid_mask(count: Tensor, nsample: int) -> Tensor:
     return torch.arange(nsample, device=count.device) < count.unsqueeze(-1)
 
 
+def _group(features: Tensor, neighbor_index: Tensor) -> Tensor:
+    """Neighbourhoods of [B,P,C,G] features branch-major [B,S,G,k,C]; plain [B,P,C] -> [B,S,k,C]."""
+    return gather_by_branch(features, neighbor_index) if features.dim() == 4 else gather(features, neighbor_index)
+
+
 class KPConvSetAbstraction(nn.Module):
     """FPS -> ball query -> KPConvBlock. forward(xyz [B,P,3], features [B,P,C(,G)]) ->
     (new_xyz [B,S,3], new_features [B,S,C',G], index long [B,S] into xyz)."""
@@ -78,7 +83,7 @@ class KPConvSetAbstraction(nn.Module):
 
     def forward(self, xyz: Tensor, features: Tensor):
         index, new_xyz, neighbor_index, count, rel_xyz = sample_and_group(xyz, self.npoint, self.radius, self.nsample)
-        out = self.block(rel_xyz, gather(features, neighbor_index), _valid_mask(count, self.nsample))
+        out = self.block(rel_xyz, _group(features, neighbor_index), _valid_mask(count, self.nsample))
         return new_xyz, out, index
 
 
@@ -99,7 +104,7 @@ class KPConvFeaturePropagation(nn.Module):
         x = torch.cat([three_interpolate(query_xyz, known_xyz, known_features), skip_features], dim=-2)
         neighbor_index, count = ball_query(query_xyz, query_xyz, self.radius, self.nsample)
         rel_xyz = gather(query_xyz, neighbor_index) - query_xyz.unsqueeze(2)
-        return self.block(rel_xyz, gather(x, neighbor_index), _valid_mask(count, self.nsample))
+        return self.block(rel_xyz, _group(x, neighbor_index), _valid_mask(count, self.nsample))
 
 
 class _PointBackbone(nn.Module):

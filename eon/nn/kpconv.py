@@ -158,9 +158,9 @@ class EquivariantKPConv(KPConv):
     docstring) that is a permutation ``sigma_g`` of the kernel points, so the influence is computed
     once and branch g reads its columns in the order ``sigma_g``.
 
-    forward(rel_xyz [B,S,n,3], neighbor_features [B,S,n,Cin,G] (or plain [B,S,n,Cin]: the
-    first-layer lift, the same features for every branch), valid_mask [B,S,n] optional)
-    -> [B,S,Cout,G].
+    forward(rel_xyz [B,S,n,3], neighbor_features [B,S,G,n,Cin] branch-major (`eon.ops.
+    gather_by_branch`), or plain [B,S,n,Cin]: the first-layer lift, the same features for every
+    branch; valid_mask [B,S,n] optional) -> [B,S,Cout,G].
     """
 
     def __init__(
@@ -185,12 +185,13 @@ class EquivariantKPConv(KPConv):
     def forward(self, rel_xyz: Tensor, neighbor_features: Tensor, valid_mask: Tensor | None = None) -> Tensor:
         g_count = self.num_rotations
         lifted = neighbor_features.dim() == rel_xyz.dim()
-        if not lifted and neighbor_features.shape[-1] != g_count:
+        if not lifted and (neighbor_features.dim() != rel_xyz.dim() + 1 or neighbor_features.shape[-3] != g_count):
             raise ValueError(
-                f"EquivariantKPConv expects a group axis of size {g_count}, got {list(neighbor_features.shape)}"
+                f"EquivariantKPConv expects branch-major features [B,S,{g_count},n,C], got {list(neighbor_features.shape)}"
             )
-        self._check(rel_xyz, neighbor_features if lifted else neighbor_features[..., 0])
-        if rel_xyz.shape[:-1] != neighbor_features.shape[: rel_xyz.dim() - 1]:
+        self._check(rel_xyz, neighbor_features)
+        per_branch = neighbor_features.shape[:-3] + neighbor_features.shape[-2:-1]
+        if rel_xyz.shape[:-1] != (neighbor_features.shape[:-1] if lifted else per_branch):
             raise ValueError(
                 f"EquivariantKPConv rel_xyz {list(rel_xyz.shape)} and features {list(neighbor_features.shape)} disagree"
             )
@@ -202,6 +203,6 @@ class EquivariantKPConv(KPConv):
             if lifted:  # every branch weights the same features: permute after the contraction over n
                 return self._contract(influence, neighbor_features, valid_mask, self.sigma).movedim(-2, -1)
             influence = influence.index_select(-2, self.sigma.reshape(-1)).unflatten(-2, (g_count, -1))  # [B,S,G,K,n]
-        features = neighbor_features.unsqueeze(-3) if lifted else neighbor_features.movedim(-1, -3)  # [B,S,G|1,n,Cin]
+        features = neighbor_features.unsqueeze(-3) if lifted else neighbor_features  # [B,S,G|1,n,Cin]
         mask = None if valid_mask is None else valid_mask.unsqueeze(-2)  # [B,S,1,n]
         return self._contract(influence, features, mask).movedim(-2, -1)  # [B,S,Cout,G]

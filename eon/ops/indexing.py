@@ -25,3 +25,21 @@ def gather(x: Tensor, idx: Tensor) -> Tensor:
     offset = (torch.arange(batch, device=x.device) * num).view(-1, *([1] * (idx.dim() - 1)))
     flat = x.reshape(batch * num, *x.shape[2:]).index_select(0, (idx + offset).reshape(-1))
     return flat.view(*idx.shape, *x.shape[2:])
+
+
+def gather_by_branch(x: Tensor, idx: Tensor) -> Tensor:
+    """Grouping of an equivariant feature, branch-major: x [B,P,C,G], idx long [B,S,n] -> [B,S,G,n,C].
+
+    ``out[b, s, g, j] = x[b, idx[b, s, j], :, g]``: each branch's neighbourhoods contiguous, the
+    layout a per-branch contraction over neighbours reads, built by one gather of channel rows
+    (transposing the small source, not the grouped result). Differentiable w.r.t. ``x``.
+    """
+    if x.dim() != 4:
+        raise ValueError(f"gather_by_branch: x must have shape [B,P,C,G], got {tuple(x.shape)}")
+    batch, num, channels, branches = x.shape
+    rows = x.transpose(-1, -2).reshape(batch, num * branches, channels)  # row p*G + g = x[b, p, :, g]
+    branch = torch.arange(branches, device=idx.device).view(branches, 1)
+    if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= num):
+        raise ValueError(f"gather_by_branch: indices must lie in [0, {num}), got range "
+                         f"[{int(idx.min())}, {int(idx.max())}]")
+    return gather(rows, idx.unsqueeze(-2) * branches + branch)

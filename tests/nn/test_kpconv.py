@@ -61,12 +61,12 @@ def test_equivariant_kpconv_rolls_with_rotation(g, tol):
     torch.manual_seed(0)
     conv = EquivariantKPConv(3, 4, radius=0.5, num_rotations=g)
     rel, gen = _neighbourhood()
-    feats = torch.randn(2, 6, 9, 3, g, generator=gen)
+    feats = torch.randn(2, 6, g, 9, 3, generator=gen)
     mask = torch.rand(2, 6, 9, generator=gen) > 0.2
     out = conv(rel, feats, mask)
     assert out.shape == (2, 6, 4, g)
     for m in range(1, g):
-        rotated = conv(_rotate(rel, m, g), torch.roll(feats, m, -1), mask)
+        rotated = conv(_rotate(rel, m, g), torch.roll(feats, m, -3), mask)
         assert _rel(rotated, torch.roll(out, m, -1)) < tol
 
 
@@ -90,11 +90,11 @@ def test_branch_g_is_plain_kpconv_on_inverse_rotated_input():
     plain = KPConv(3, 4, radius=0.5)
     plain.load_state_dict(eqv.state_dict())
     rel, gen = _neighbourhood()
-    feats = torch.randn(2, 6, 9, 3, g, generator=gen)
+    feats = torch.randn(2, 6, g, 9, 3, generator=gen)
     out = eqv(rel, feats)
     rot = group_matrices(g)
     for k in range(g):
-        ref = plain(rel @ rot[k], feats[..., k])  # row vectors: x @ R == R^-1 x
+        ref = plain(rel @ rot[k], feats[:, :, k])  # row vectors: x @ R == R^-1 x
         assert _rel(out[..., k], ref) < 1e-6
 
 
@@ -106,7 +106,7 @@ def test_one_rotation_equals_plain_exactly():
     rel, gen = _neighbourhood()
     feats = torch.randn(2, 6, 9, 3, generator=gen)
     mask = torch.rand(2, 6, 9, generator=gen) > 0.2
-    assert torch.equal(eqv(rel, feats.unsqueeze(-1), mask)[..., 0], plain(rel, feats, mask))
+    assert torch.equal(eqv(rel, feats.unsqueeze(-3), mask)[..., 0], plain(rel, feats, mask))
 
 
 def test_gradients_are_finite_with_points_on_kernel_points():
@@ -120,10 +120,45 @@ def test_kpconv_rejects_bad_input():
     conv = EquivariantKPConv(3, 4, radius=0.5, num_rotations=4)
     rel = torch.zeros(1, 2, 5, 3)
     with pytest.raises(ValueError, match="3 input feature channels"):
-        conv(rel, torch.zeros(1, 2, 5, 2, 4))
-    with pytest.raises(ValueError, match="group axis of size 4"):
-        conv(rel, torch.zeros(1, 2, 5, 3, 2))
+        conv(rel, torch.zeros(1, 2, 4, 5, 2))
+    with pytest.raises(ValueError, match="branch-major features"):
+        conv(rel, torch.zeros(1, 2, 2, 5, 3))
     with pytest.raises(ValueError, match="disagree"):
         KPConv(3, 4, 0.5)(rel, torch.zeros(1, 2, 6, 3))
     with pytest.raises(ValueError, match="radius"):
         KPConv(3, 4, 0.0)
+
+
+@pytest.mark.parametrize("g,closed", [(1, True), (2, True), (4, True), (6, True), (8, False)])
+def test_disposition_is_closed_under_the_group_where_the_count_allows(g, closed):
+    from eon.nn.kpconv import kernel_permutation
+
+    kp = kernel_point_disposition(0.5, 15, g)
+    assert kp.shape == (15, 3) and torch.equal(kp[0], torch.zeros(3))
+    assert torch.allclose(kp[1:].norm(dim=-1), torch.full((14,), 0.66 * 0.5))
+    sigma = kernel_permutation(kp, g)
+    assert (sigma is not None) == closed
+    if closed:
+        for k in range(g):  # g . p_j = p_sigma[g, j]
+            torch.testing.assert_close(rotate_points_by_element(kp, k, g), kp[sigma[k]], atol=1e-6, rtol=0)
+
+
+def test_c4_lift_and_layer_are_bitwise_equivariant():
+    torch.manual_seed(0)
+    conv = EquivariantKPConv(3, 4, radius=0.5, num_rotations=4)
+    assert conv.sigma is not None  # the shared-influence path
+    rel, gen = _neighbourhood()
+    feats = torch.randn(2, 6, 4, 9, 3, generator=gen)
+    plain_feats = torch.randn(2, 6, 9, 3, generator=gen)
+    out, lifted = conv(rel, feats), conv(rel, plain_feats)
+    for m in range(1, 4):
+        assert torch.equal(conv(_rotate(rel, m, 4), torch.roll(feats, m, -3)), torch.roll(out, m, -1))
+        assert torch.equal(conv(_rotate(rel, m, 4), plain_feats), torch.roll(lifted, m, -1))
+
+
+def test_checkpoint_with_another_disposition_is_refused():
+    conv = EquivariantKPConv(3, 4, radius=0.5, num_rotations=4)
+    state = conv.state_dict()
+    state["kernel_points"] = kernel_point_disposition(0.5, 15)  # the spiral of older checkpoints
+    with pytest.raises(ValueError, match="kernel disposition"):
+        conv.load_state_dict(state)

@@ -3,7 +3,7 @@ import pytest
 import torch
 from ops_clouds import random_cloud, room_cloud
 
-from eon.ops import gather, three_interpolate
+from eon.ops import gather, gather_by_branch, three_interpolate
 
 
 def reference_three_interpolate(query, known, feats):
@@ -63,6 +63,21 @@ def test_gather_shapes_values_and_gradient():
     counts = torch.stack([torch.bincount(row.flatten(), minlength=10) for row in idx]).float()
     torch.testing.assert_close(x.grad, counts.view(2, 10, 1, 1).expand(2, 10, 4, 3))
     assert gather(x, idx[:, 0, 0]).shape == (2, 4, 3)  # idx [B] -> one point per batch item
+
+
+def test_gather_by_branch_is_the_grouping_with_the_group_axis_moved_first():
+    x = torch.randn(2, 10, 4, 3, requires_grad=True)  # [B,P,C,G]
+    idx = torch.tensor([[[0, 1], [9, 9], [3, 0]], [[5, 5], [5, 5], [2, 7]]])
+    out = gather_by_branch(x, idx)
+    assert out.shape == (2, 3, 3, 2, 4) and out.is_contiguous()
+    assert torch.equal(out, gather(x, idx).permute(0, 1, 4, 2, 3))
+    out.sum().backward()
+    counts = torch.stack([torch.bincount(row.flatten(), minlength=10) for row in idx]).float()
+    torch.testing.assert_close(x.grad, counts.view(2, 10, 1, 1).expand(2, 10, 4, 3))
+    with pytest.raises(ValueError, match=r"indices must lie in \[0, 10\)"):
+        gather_by_branch(x, torch.full((2, 3, 2), 10))
+    with pytest.raises(ValueError, match=r"\[B,P,C,G\]"):
+        gather_by_branch(x[..., 0], idx)
 
 
 def test_gather_and_interpolate_errors():
