@@ -22,7 +22,8 @@ test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q tests
 
 bench: $(STAMP)
-	$(VENV)/bin/python bench/ops_bench.py
+	$(VENV)/bin/pip install --quiet -e '.[test,bench]'
+	$(VENV)/bin/python bench/bench.py
 
 clean:
 	rm -rf $(VENV) runs

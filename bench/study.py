@@ -21,17 +21,15 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
-import time
 from pathlib import Path
-
-import torch
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 import bench.study_runs as study_runs  # noqa: E402
+from bench.bench import bench_block, replace_block  # noqa: E402
 from bench.study_runs import NotRun, run  # noqa: E402
-from eon.experiment import build_model, load_experiment  # noqa: E402
+from eon.experiment import load_experiment  # noqa: E402
 from eon.pipeline import load_detector  # noqa: E402
 
 # The paper's numbers (ScanNetV2 val, Scan2CAD labels), from its tables.
@@ -50,9 +48,8 @@ PAPER_MAP = {  # (mAP@0.25, mAP@0.5)
     "Oracle (seg.)": (65.3, 40.6), "Oracle (ori. and seg.)": (69.8, 47.0),
 }
 PAPER_OBJAUG = {"VoteNet": (49.7, 50.4), "EON-VoteNet": (53.6, 56.7)}  # mAP@0.25 (with, without)
-PAPER_SPEED = {"VoteNet": (85.3, "0.96M"), "EON-VoteNet": (92.8, "1.10M")}  # ms on a TitanRTX, params
 
-SECTIONS = ("main", "ion", "suspension", "bins", "objaug", "oracles", "nocs", "speed")
+SECTIONS = ("main", "ion", "suspension", "bins", "objaug", "oracles", "nocs")
 
 
 def pct(x) -> str:
@@ -201,40 +198,6 @@ def section_pairs(title: str, note: str, pairs, args, out, paper=None) -> str:
     return f"## {title}\n\n{note} Seed {seed}.\n\n{table(header, rows)}\n"
 
 
-def section_speed() -> str:
-    """Inference time at batch 1 with 40k points, both full-size models in the same run, and params."""
-    from eon.data.collate import collate_scenes
-    from eon.train.trainer import SeededScenes
-    from eon.experiment import build_dataset
-
-    rows = []
-    timings = {}
-    for method, name in (("VoteNet", "scan2cad_votenet"), ("EON-VoteNet", "scan2cad_eon_votenet")):
-        config = load_experiment(name, ["data.dataset=procedural", "data.root=null"])
-        torch.manual_seed(0)
-        detector, _ = build_model(config)
-        detector.eval()
-        scene = SeededScenes(build_dataset(config.data, "val", train=False), 0, 0)[0]
-        batch = collate_scenes([scene], config.data.max_objects)
-        with torch.no_grad():
-            detector(batch.clone())  # warm-up
-            times = []
-            for _ in range(3):
-                tick = time.perf_counter()
-                detector(batch.clone())
-                times.append(time.perf_counter() - tick)
-        timings[method] = 1000 * statistics.median(times)
-        params = sum(p.numel() for p in detector.parameters())
-        rows.append([method, f"{timings[method]:.0f}", f"{params / 1e6:.2f}M", f"{PAPER_SPEED[method][0]}",
-                     PAPER_SPEED[method][1]])
-    ratio = timings["EON-VoteNet"] / timings["VoteNet"]
-    header = ["Method", "ours: inference ms (CPU, batch 1, 40k pts)", "ours: #params", "paper: ms (TitanRTX)",
-              "paper: #params"]
-    return (f"## Inference time and parameters (supplement)\n\nFull-size models (KPConv backbone, 256 proposals), "
-            f"{torch.get_num_threads()} CPU thread(s), median of 3 after a warm-up, same process. EON/VoteNet time "
-            f"ratio: {ratio:.2f} (paper: {92.8 / 85.3:.2f}).\n\n{table(header, rows)}\n")
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -283,8 +246,6 @@ def main(argv=None) -> int:
     if "nocs" in args.sections:
         add("Category-level pose: VoteNet+NOCS (supplement)", lambda: section_pairs("Category-level pose: VoteNet+NOCS (supplement)", "A NOCS head whose Procrustes pose replaces the heading.",
                                    [("VoteNet+NOCS", "procedural_votenet_nocs"), ("VoteNet", "procedural_votenet")], args, args.out, PAPER_MAP))
-    if "speed" in args.sections:
-        parts.append(section_speed())
     if args.outdoor_epochs:
         from bench.study_outdoor import outdoor_section
 
@@ -292,6 +253,9 @@ def main(argv=None) -> int:
             lambda: outdoor_section(args.out / "outdoor", args.outdoor_epochs, args.seeds[:1]))
     text = "\n".join(parts).replace("nan", "")
     args.results.parent.mkdir(parents=True, exist_ok=True)
+    # the speed section belongs to `make bench` (bench/bench.py --results): keep it as it is
+    previous = args.results.read_text() if args.results.exists() else ""
+    text = replace_block(text, bench_block(previous)) if bench_block(previous) else text
     args.results.write_text(text)
     print(text)
     print(f"[study] wrote {args.results}")

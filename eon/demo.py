@@ -1,9 +1,8 @@
 """`eon demo`: train EON-VoteNet and VoteNet on procedural rooms, evaluate both, compare.
 
 Both models use the same data, seeds, schedule and budget (configs/demo_eon_votenet.yaml and
-configs/demo_votenet.yaml differ only in the detector). The demo trains both at once (one process
-and one thread each), evaluates both on
-the validation rooms and on the "unusual" split (objects at orientations unusual for the layout),
+configs/demo_votenet.yaml differ only in the detector). The demo trains one after the other (each
+a process with every core), evaluates both on the validation rooms and on the "unusual" split (objects at orientations unusual for the layout),
 prints the paper-style tables side by side, checks the equivariance contract of both trained
 models, and writes ``demo.rrd``: a rerun recording of one validation room with the ground truth
 and both models' detections (open it with ``rerun runs/demo/demo.rrd``).
@@ -11,10 +10,10 @@ and both models' detections (open it with ``rerun runs/demo/demo.rrd``).
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -35,12 +34,12 @@ def run_demo(out_dir: str | Path = "runs/demo", quick: bool = False) -> dict:
     overrides = ["train.epochs=1", "data.procedural.num_train_scenes=8", "data.procedural.num_val_scenes=2"] if quick else []
     results, detectors, configs = {}, {}, {}
     started = time.perf_counter()
-    train_in_parallel(out_dir, overrides)
+    train_one_after_another(out_dir, overrides)
     print(f"== both trained in {time.perf_counter() - started:.0f} s; evaluating", flush=True)
     for method, name in DEMO_CONFIGS.items():
         config = load_experiment(name, overrides)
         detector = load_detector(config, out_dir / name / "checkpoints" / "last.pt")
-        results[method] = evaluate_splits(detector, config)
+        results[method] = final_evaluation(out_dir / name) or evaluate_splits(detector, config)
         detectors[method], configs[method] = detector, config
 
     names = class_names(configs["EON-VoteNet"].data)
@@ -70,31 +69,38 @@ def run_demo(out_dir: str | Path = "runs/demo", quick: bool = False) -> dict:
     return results
 
 
-def train_in_parallel(out_dir: Path, overrides: list[str]) -> None:
-    """Train both demo models at once, one process and one thread each (on a 2-core machine this
-    is much faster than two sequential runs with two threads each, whose small ops contend).
-    Each process's progress lines are printed with the method's name in front."""
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    processes = {}
+def final_evaluation(run_dir: Path) -> dict | None:
+    """The evaluation `eon train` ran after the last step of ``run_dir`` ({split: summary}), or
+    None when it is missing or older than the last checkpoint (then the demo evaluates anew)."""
+    path = run_dir / "eval.jsonl"
+    if not path.exists():
+        return None
+    lines = [line for line in path.read_text().splitlines() if line.strip()]
+    last = json.loads(lines[-1]) if lines else {}
+    step = load_checkpoint(run_dir / "checkpoints" / "last.pt")["step"]
+    return last.get("results") if last.get("step") == step else None
+
+
+def train_one_after_another(out_dir: Path, overrides: list[str]) -> None:
+    """Train the demo models in turn, each in its own process with torch's default threads (every
+    core). Measured on 2 cores at this code: a training step takes 1.5 s (EON-VoteNet) and 0.6 s
+    (VoteNet) with two threads against 2.3 s and 0.8 s with one, so in turn beats side by side
+    with one thread each (the large matmuls of the equivariant layers split well over threads).
+    Progress lines are printed with the method's name in front."""
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
     for method, name in DEMO_CONFIGS.items():
         command = [sys.executable, "-m", "eon.cli", "train", name, "--out", str(out_dir / name), "--resume", *overrides]
         print(f"== training {method}: {' '.join(command[1:])}", flush=True)
-        processes[method] = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                             text=True, bufsize=1)
-    readers = [threading.Thread(target=_relay, args=(method, p), daemon=True) for method, p in processes.items()]
-    for reader in readers:
-        reader.start()
-    try:
-        codes = {method: p.wait() for method, p in processes.items()}
-    except KeyboardInterrupt:
-        for p in processes.values():
-            p.terminate()  # each trainer writes its last checkpoint; `eon demo` again resumes
-        raise
-    for reader in readers:
-        reader.join(timeout=5)
-    failed = [m for m, code in codes.items() if code != 0]
-    if failed:
-        raise RuntimeError(f"training failed for {', '.join(failed)} (see the lines above)")
+        process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                   bufsize=1)
+        try:
+            _relay(method, process)
+            code = process.wait()
+        except KeyboardInterrupt:
+            process.terminate()  # the trainer writes its last checkpoint; `eon demo` again resumes
+            raise
+        if code != 0:
+            raise RuntimeError(f"training failed for {method} (see the lines above)")
 
 
 def _relay(method: str, process: subprocess.Popen) -> None:

@@ -1,7 +1,7 @@
 """Fast CPU implementations (numba / numpy / scipy) of FPS, ball query and k-NN for one float32 cloud.
 
-Each returns exactly the indices of the pure torch path: candidates may come from a k-d tree
-(double precision), but selection always uses float32 squared distances computed as
+Each returns exactly the indices of the pure torch path: candidates may come from a grid or a k-d
+tree (double precision), but selection always uses float32 squared distances computed as
 ``(dx*dx + dy*dy) + dz*dz`` (the torch formula, bit for bit) with the same tie rules.
 numba and scipy are imported inside the functions so that ``import eon`` stays light; numba caches
 its compiled kernels next to this file.
@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
-# Relative slack for k-d tree candidate radii. Float32 squared distances are within ~5 * 2^-24 of
-# the exact ones, so this is far more than enough; extra candidates are filtered out exactly.
+# Relative slack for candidate radii (k-d tree, grid cells). Float32 squared distances are within
+# ~5 * 2^-24 of the exact ones, so this is far more than enough; extra candidates are filtered out
+# exactly.
 _SLACK = 1e-5
+
 
 def farthest_point_sample_np(xyz: np.ndarray, n: int, block: int = 64) -> np.ndarray:
     """FPS of one float32 cloud [P,3] -> int64 [n], starting at 0, ties to the lowest index.
@@ -29,18 +31,21 @@ def farthest_point_sample_np(xyz: np.ndarray, n: int, block: int = 64) -> np.nda
     xs = np.ascontiguousarray(xyz[order], dtype=np.float32)
     sorted_axis = xs[:, axis].astype(np.float64)
     start = int(np.flatnonzero(order == 0)[0])
-    return _fps_kernel()(xs, sorted_axis, order.astype(np.int64), start, int(n), int(block))
+    return _kernel("_fps_sorted")(xs, sorted_axis, order.astype(np.int64), start, int(n), int(block))
 
-_FPS_KERNEL = None
 
-def _fps_kernel():
-    global _FPS_KERNEL
-    if _FPS_KERNEL is None:
+_KERNELS: dict = {}
+
+
+def _kernel(name: str):
+    """The numba-compiled version of this module's function ``name`` (compiled once, cached on disk)."""
+    if name not in _KERNELS:
         from numba import njit
 
         # no fastmath: the squared distance must be the float32 ``(dx*dx + dy*dy) + dz*dz``
-        _FPS_KERNEL = njit(cache=True, nogil=True)(_fps_sorted)
-    return _FPS_KERNEL
+        _KERNELS[name] = njit(cache=True, nogil=True)(globals()[name])
+    return _KERNELS[name]
+
 
 def _fps_sorted(xs, sorted_axis, order, start, n, block):  # pragma: no cover - compiled by numba
     num = xs.shape[0]
@@ -97,51 +102,78 @@ def _fps_sorted(xs, sorted_axis, order, start, n, block):  # pragma: no cover - 
         j = position[bi]
     return out
 
+
 def ball_query_np(xyz: np.ndarray, centers: np.ndarray, r2: np.float32, radius: float, k: int,
-                  pair_budget: int = 1 << 22) -> tuple[np.ndarray, np.ndarray]:
+                  max_cells: int = 1 << 22) -> tuple[np.ndarray, np.ndarray]:
     """Ball query of one cloud: xyz [P,3], centers [S,3] float32 -> (idx int64 [S,k], count [S]).
 
-    Pairs within a slightly enlarged radius come from k-d trees, for runs of centres holding at
-    most ``pair_budget`` pairs (one run unless the balls are huge); the float32 test ``d2 < r2``
-    then decides exactly, and pairs are ordered by (centre, point index).
+    Compiled by numba: the points are binned in a grid of cells at least ``radius`` wide (wider
+    when more than ``max_cells`` cells would be needed), so a centre's hits lie in its 27
+    surrounding cells; the float32 test ``d2 < r2`` decides exactly and the hits are ordered by
+    point index.
     """
-    from scipy.spatial import cKDTree
+    num_centers = centers.shape[0]
+    if num_centers == 0:
+        return np.zeros((0, k), np.int64), np.zeros(0, np.int64)
+    lo = np.minimum(xyz.min(0), centers.min(0)).astype(np.float64)
+    extent = np.maximum(xyz.max(0), centers.max(0)).astype(np.float64) - lo
+    cell = radius * (1.0 + _SLACK)
+    while np.prod(np.floor(extent / cell) + 1) > max_cells:
+        cell *= 2.0
+    dims = (np.floor(extent / cell) + 1).astype(np.int64)
+    return _kernel("_ball_query_grid")(np.ascontiguousarray(xyz, np.float32), np.ascontiguousarray(centers, np.float32),
+                                       np.float32(r2), int(k), lo, float(cell), dims)
 
+
+def _ball_query_grid(xyz, centers, r2, k, lo, cell, dims):  # pragma: no cover - compiled by numba
     num, num_centers = xyz.shape[0], centers.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    cell_of = np.empty(num, np.int64)
+    for p in range(num):
+        ix = min(int((xyz[p, 0] - lo[0]) / cell), nx - 1)
+        iy = min(int((xyz[p, 1] - lo[1]) / cell), ny - 1)
+        iz = min(int((xyz[p, 2] - lo[2]) / cell), nz - 1)
+        cell_of[p] = (ix * ny + iy) * nz + iz
+    start = np.zeros(nx * ny * nz + 1, np.int64)  # counting sort: points of a cell in index order
+    for p in range(num):
+        start[cell_of[p] + 1] += 1
+    for c in range(nx * ny * nz):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    members = np.empty(num, np.int64)
+    for p in range(num):
+        members[fill[cell_of[p]]] = p
+        fill[cell_of[p]] += 1
     idx = np.zeros((num_centers, k), np.int64)
     count = np.zeros(num_centers, np.int64)
-    if num_centers == 0:
-        return idx, count
-    tree = cKDTree(xyz)
-    r_big = radius * (1.0 + _SLACK)
-    starts = [0]
-    if num_centers * num > pair_budget:
-        pairs_so_far = np.cumsum(tree.query_ball_point(centers, r_big, return_length=True))
-        while starts[-1] < num_centers:
-            used = pairs_so_far[starts[-1] - 1] if starts[-1] else 0
-            end = int(np.searchsorted(pairs_so_far, used + pair_budget, "right"))
-            starts.append(max(end, starts[-1] + 1))
-    else:
-        starts.append(num_centers)
-    for s0, s1 in zip(starts[:-1], starts[1:]):
-        ctr = centers[s0:s1]
-        pairs = cKDTree(ctr).sparse_distance_matrix(tree, r_big, output_type="ndarray")
-        ci, pj = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
-        d = ctr[ci] - xyz[pj]
-        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
-        hit = (dx * dx + dy * dy + dz * dz) < r2
-        ci, pj = ci[hit], pj[hit]
-        order = np.argsort(ci * num + pj)  # by centre, then point index
-        ci, pj = ci[order], pj[order]
-        hits = np.bincount(ci, minlength=len(ctr))
-        rank = np.arange(len(ci)) - np.repeat(np.cumsum(hits) - hits, hits)
-        keep = rank < k
-        block = np.zeros((len(ctr), k), np.int64)
-        block[ci[keep], rank[keep]] = pj[keep]
-        cnt = np.minimum(hits, k)
-        idx[s0:s1] = np.where(np.arange(k) < cnt[:, None], block, block[:, :1])
-        count[s0:s1] = cnt
+    hits = np.empty(num, np.int64)
+    for s in range(num_centers):
+        x0, x1, x2 = centers[s, 0], centers[s, 1], centers[s, 2]
+        cx = min(int((x0 - lo[0]) / cell), nx - 1)
+        cy = min(int((x1 - lo[1]) / cell), ny - 1)
+        cz = min(int((x2 - lo[2]) / cell), nz - 1)
+        found = 0
+        for ix in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for iy in range(max(cy - 1, 0), min(cy + 2, ny)):
+                for iz in range(max(cz - 1, 0), min(cz + 2, nz)):
+                    c = (ix * ny + iy) * nz + iz
+                    for q in range(start[c], start[c + 1]):
+                        p = members[q]
+                        dx = xyz[p, 0] - x0
+                        dy = xyz[p, 1] - x1
+                        dz = xyz[p, 2] - x2
+                        if (dx * dx + dy * dy) + dz * dz < r2:
+                            hits[found] = p
+                            found += 1
+        if found == 0:
+            continue
+        first = np.sort(hits[:found])
+        used = min(found, k)
+        for j in range(k):
+            idx[s, j] = first[j] if j < used else first[0]
+        count[s] = used
     return idx, count
+
 
 def knn_np(xyz: np.ndarray, query: np.ndarray, k: int, extra: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """k nearest of one cloud: xyz [P,3], query [Q,3] -> (idx int64 [Q,k], exact bool [Q]).

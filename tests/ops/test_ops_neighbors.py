@@ -89,7 +89,7 @@ def test_chunking_does_not_change_results(monkeypatch):
     monkeypatch.setattr(neighbors, "chunk_size", lambda rows: 7)
     assert all(torch.equal(u, v) for u, v in zip(full, ball_query(xyz, centers, 0.5, 16, backend="torch")))
     assert all(torch.equal(u, v) for u, v in zip(knn_full, knn(xyz, centers, 5, backend="torch")))
-    small = ball_query_np(xyz[0].numpy(), centers[0].numpy(), np.float32(0.25), 0.5, 16, pair_budget=5000)
+    small = ball_query_np(xyz[0].numpy(), centers[0].numpy(), np.float32(0.25), 0.5, 16, max_cells=8)  # coarse cells: same hits
     assert np.array_equal(small[0], full[0][0].numpy()) and np.array_equal(small[1], full[1][0].numpy())
 
 
