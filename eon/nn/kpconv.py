@@ -173,14 +173,15 @@ class EquivariantKPConv(KPConv):
         self.kernel_points = kernel_point_disposition(radius, num_kernel_points, num_rotations)
         self.register_buffer("sigma", kernel_permutation(self.kernel_points, num_rotations), persistent=False)
 
-    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        expected = self.kernel_points.clone()
-        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
-        if not torch.equal(self.kernel_points, expected):
-            raise ValueError(
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                              error_msgs):
+        saved = state_dict.get(prefix + "kernel_points")
+        if saved is not None and not torch.equal(saved.to(self.kernel_points), self.kernel_points):
+            error_msgs.append(
                 f"{prefix}kernel_points in the checkpoint differ from this layer's C_{self.num_rotations} kernel "
-                "disposition: the checkpoint was written by an older EON; retrain it"
-            )
+                "disposition (a checkpoint of an older EON, or of another group order): retrain it")
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                                      error_msgs)
 
     def forward(self, rel_xyz: Tensor, neighbor_features: Tensor, valid_mask: Tensor | None = None) -> Tensor:
         g_count = self.num_rotations

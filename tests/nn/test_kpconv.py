@@ -160,5 +160,5 @@ def test_checkpoint_with_another_disposition_is_refused():
     conv = EquivariantKPConv(3, 4, radius=0.5, num_rotations=4)
     state = conv.state_dict()
     state["kernel_points"] = kernel_point_disposition(0.5, 15)  # the spiral of older checkpoints
-    with pytest.raises(ValueError, match="kernel disposition"):
+    with pytest.raises(RuntimeError, match="kernel disposition"):
         conv.load_state_dict(state)
