@@ -16,7 +16,8 @@ Sections (each measurement runs in its own child process, so a peak memory is th
   fitted exponent of time ~ P^a (least squares on logs).
 
 Peak memory: the child's peak RSS (CPU; includes the model and the interpreter) or
-torch.cuda.max_memory_allocated (GPU). Timings on a shared machine vary by 10-30% from run to run;
+torch.cuda.max_memory_allocated (GPU); "working" is the peak's growth during inference, above what
+the process held once the model and the scene were built (the memory exponent is fitted to it). Timings on a shared machine vary by 10-30% from run to run;
 compare ratios within one run. Targets (issue 13): EON/plain inference <= 1.3, training <= 1.5,
 scaling exponent <= 1.1, 40k inference peak <= 1.5 GB.
 """
@@ -108,9 +109,11 @@ def child_inference(spec: dict) -> dict:
     detector = build_model(config)[0].eval().to(device)
     scene = SeededScenes(build_dataset(config.data, "val", train=False), 0, 0)[0]
     batch = collate_scenes([scene], config.data.max_objects).to(device)
+    before = _peak_mb(device)
     with torch.no_grad():
         ms = _median_ms(lambda: detector(batch.clone()), device, spec["runs"])
-    return {"ms": ms, "peak_mb": _peak_mb(device), "points": int(batch["points"].shape[1])}
+    peak = _peak_mb(device)
+    return {"ms": ms, "peak_mb": peak, "working_mb": peak - before, "points": int(batch["points"].shape[1])}
 
 
 def child_training(spec: dict) -> dict:
@@ -271,14 +274,14 @@ def main(argv=None) -> int:
 
     points = SCALING_POINTS[:3] if args.quick else SCALING_POINTS
     lines += ["### Scaling of inference with the number of points (scan2cad configs, batch 1)", "",
-              "| detector | " + " | ".join(f"{p // 1000}k ms / MB" for p in points) + " | exponent: time | memory |",
+              "| detector | " + " | ".join(f"{p // 1000}k: ms / working MB" for p in points) + " | exponent: time | memory |",
               "|---|" + "---|" * (len(points) + 2)]
     for name, cfg in (("VoteNet", "scan2cad_votenet"), ("EON-VoteNet", "scan2cad_eon_votenet")):
         results = [measure("inference", args.threads, config=cfg, points=p, runs=1, device=args.device) for p in points]
-        cells = [f"{r['ms']:.0f} / {r['peak_mb']:.0f}" if "error" not in r else r["error"][:30] for r in results]
+        cells = [f"{r['ms']:.0f} / {r['working_mb']:.0f}" if "error" not in r else r["error"][:30] for r in results]
         ok = all("error" not in r for r in results)
         time_exp = f"{fit_exponent(points, [r['ms'] for r in results]):.2f}" if ok else "-"
-        mem_exp = f"{fit_exponent(points, [r['peak_mb'] for r in results]):.2f}" if ok else "-"
+        mem_exp = f"{fit_exponent(points, [max(r['working_mb'], 1.0) for r in results]):.2f}" if ok else "-"
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {time_exp} | {mem_exp} |")
         print(lines[-1], flush=True)
     lines.append("")
