@@ -23,7 +23,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/pip install --quiet -e '.[test,bench]'
-	$(VENV)/bin/python bench/bench.py
+	$(VENV)/bin/python bench/performance.py
 
 clean:
 	rm -rf $(VENV) runs

@@ -17,21 +17,110 @@ import numpy as np
 _SLACK = 1e-5
 
 
-def farthest_point_sample_np(xyz: np.ndarray, n: int, block: int = 64) -> np.ndarray:
+def farthest_point_sample_np(xyz: np.ndarray, n: int, bucket: int = 64) -> np.ndarray:
     """FPS of one float32 cloud [P,3] -> int64 [n], starting at 0, ties to the lowest index.
 
-    Exact FPS with local updates, compiled by numba: when point c is picked with min-distance
-    dmax (the current maximum), only points closer than sqrt(dmax) to c can get a smaller
-    min-distance, and they lie in a window of the points sorted along the widest axis. Each block
-    of ``block`` sorted points keeps its best (distance, index), so a pick scans the window, the
-    blocks it touched and the block maxima instead of every point.
+    Exact FPS with bucket pruning (the idea of QuickFPS), compiled by numba: the points are
+    binned in a grid of about P / ``bucket`` cells; each cell keeps its bounding box and its best
+    (largest min-distance, lowest index). A pick c can only lower the min-distance of a point
+    closer to c than that point's current min-distance, so a cell whose box lies farther from c
+    than its best distance is skipped whole; the next pick is the best over the cells.
     """
-    axis = int(np.argmax(xyz.max(0) - xyz.min(0)))
-    order = np.argsort(xyz[:, axis], kind="stable")
-    xs = np.ascontiguousarray(xyz[order], dtype=np.float32)
-    sorted_axis = xs[:, axis].astype(np.float64)
-    start = int(np.flatnonzero(order == 0)[0])
-    return _kernel("_fps_sorted")(xs, sorted_axis, order.astype(np.int64), start, int(n), int(block))
+    return _kernel("_fps_buckets")(np.ascontiguousarray(xyz, np.float32), int(n), int(bucket))
+
+
+def _fps_buckets(xyz, n, bucket):  # pragma: no cover - compiled by numba
+    num = xyz.shape[0]
+    lo = np.empty(3, np.float64)
+    extent = np.empty(3, np.float64)
+    for a in range(3):
+        lo[a] = xyz[:, a].min()
+        extent[a] = max(np.float64(xyz[:, a].max()) - lo[a], 1e-9)
+    side = (extent[0] * extent[1] * extent[2] / max(1.0, num / bucket)) ** (1.0 / 3.0)
+    dims = np.empty(3, np.int64)
+    for a in range(3):
+        dims[a] = min(max(int(np.ceil(extent[a] / side)), 1), 1 << 10)
+    key = np.empty(num, np.int64)
+    for p in range(num):
+        cell = 0
+        for a in range(3):
+            cell = cell * dims[a] + min(int((xyz[p, a] - lo[a]) / extent[a] * dims[a]), dims[a] - 1)
+        key[p] = cell
+    count = np.zeros(dims[0] * dims[1] * dims[2] + 1, np.int64)  # counting sort: by cell, then index
+    for p in range(num):
+        count[key[p] + 1] += 1
+    for c in range(len(count) - 1):
+        count[c + 1] += count[c]
+    fill = count[:-1].copy()
+    order = np.empty(num, np.int64)
+    for p in range(num):
+        order[fill[key[p]]] = p
+        fill[key[p]] += 1
+    starts_list = [0]
+    for c in range(len(count) - 1):
+        if count[c + 1] > count[c]:
+            starts_list.append(count[c + 1])
+    starts = np.array(starts_list, np.int64)  # non-empty cells only
+    xs = np.empty((num, 3), np.float32)
+    for q in range(num):
+        for a in range(3):
+            xs[q, a] = xyz[order[q], a]
+    num_cells = starts.shape[0] - 1
+    dist = np.full(num, np.inf, np.float32)
+    box_lo = np.empty((num_cells, 3), np.float64)
+    box_hi = np.empty((num_cells, 3), np.float64)
+    best_d = np.full(num_cells, np.inf, np.float32)  # per cell: largest min-distance ...
+    best_i = np.empty(num_cells, np.int64)  # ... and the lowest original index holding it
+    for b in range(num_cells):
+        best_i[b] = order[starts[b]]
+        for a in range(3):
+            box_lo[b, a] = xs[starts[b], a]
+            box_hi[b, a] = xs[starts[b], a]
+        for q in range(starts[b], starts[b + 1]):
+            best_i[b] = min(best_i[b], order[q])
+            for a in range(3):
+                box_lo[b, a] = min(box_lo[b, a], xs[q, a])
+                box_hi[b, a] = max(box_hi[b, a], xs[q, a])
+    position = np.empty(num, np.int64)  # original index -> sorted position
+    for q in range(num):
+        position[order[q]] = q
+    out = np.zeros(n, np.int64)
+    j = position[0]
+    for i in range(1, n):
+        x0, x1, x2 = xs[j, 0], xs[j, 1], xs[j, 2]
+        for b in range(num_cells):
+            gap = 0.0
+            for a in range(3):
+                c = np.float64(xs[j, a])
+                t = max(box_lo[b, a] - c, c - box_hi[b, a], 0.0)
+                gap += t * t
+            if gap * (1.0 - _SLACK) >= best_d[b]:
+                continue  # no point of this cell is closer to the pick than its min-distance
+            bd = np.float32(-1.0)
+            bi = num
+            for q in range(starts[b], starts[b + 1]):
+                dx = xs[q, 0] - x0
+                dy = xs[q, 1] - x1
+                dz = xs[q, 2] - x2
+                d = (dx * dx + dy * dy) + dz * dz
+                if d < dist[q]:
+                    dist[q] = d
+                d = dist[q]
+                if d > bd or (d == bd and order[q] < bi):
+                    bd = d
+                    bi = order[q]
+            best_d[b] = bd
+            best_i[b] = bi
+        bd = best_d[0]
+        bi = best_i[0]
+        for b in range(1, num_cells):
+            d = best_d[b]
+            if d > bd or (d == bd and best_i[b] < bi):
+                bd = d
+                bi = best_i[b]
+        out[i] = bi
+        j = position[bi]
+    return out
 
 
 _KERNELS: dict = {}
@@ -45,62 +134,6 @@ def _kernel(name: str):
         # no fastmath: the squared distance must be the float32 ``(dx*dx + dy*dy) + dz*dz``
         _KERNELS[name] = njit(cache=True, nogil=True)(globals()[name])
     return _KERNELS[name]
-
-
-def _fps_sorted(xs, sorted_axis, order, start, n, block):  # pragma: no cover - compiled by numba
-    num = xs.shape[0]
-    num_blocks = (num + block - 1) // block
-    dist = np.full(num, np.inf, np.float32)
-    best_d = np.full(num_blocks, np.inf, np.float32)  # per block: largest min-distance ...
-    best_i = np.zeros(num_blocks, np.int64)  # ... and the lowest original index holding it
-    for b in range(num_blocks):
-        lo_b = b * block
-        hi_b = min(num, lo_b + block)
-        m = order[lo_b]
-        for q in range(lo_b + 1, hi_b):
-            if order[q] < m:
-                m = order[q]
-        best_i[b] = m
-    position = np.empty(num, np.int64)  # original index -> sorted position
-    for q in range(num):
-        position[order[q]] = q
-    out = np.zeros(n, np.int64)
-    j = start
-    for i in range(1, n):
-        c = sorted_axis[j]
-        r = np.sqrt(np.float64(dist[j])) * (1.0 + 1e-3) + 1e-9 * (abs(c) + 1.0)
-        lo = np.searchsorted(sorted_axis, c - r, "left")
-        hi = np.searchsorted(sorted_axis, c + r, "right")
-        x0, x1, x2 = xs[j, 0], xs[j, 1], xs[j, 2]
-        for q in range(lo, hi):
-            dx = xs[q, 0] - x0
-            dy = xs[q, 1] - x1
-            dz = xs[q, 2] - x2
-            d = (dx * dx + dy * dy) + dz * dz
-            if d < dist[q]:
-                dist[q] = d
-        for b in range(lo // block, (hi - 1) // block + 1):
-            lo_b = b * block
-            hi_b = min(num, lo_b + block)
-            bd = dist[lo_b]
-            bi = order[lo_b]
-            for q in range(lo_b + 1, hi_b):
-                d = dist[q]
-                if d > bd or (d == bd and order[q] < bi):
-                    bd = d
-                    bi = order[q]
-            best_d[b] = bd
-            best_i[b] = bi
-        bd = best_d[0]
-        bi = best_i[0]
-        for b in range(1, num_blocks):
-            d = best_d[b]
-            if d > bd or (d == bd and best_i[b] < bi):
-                bd = d
-                bi = best_i[b]
-        out[i] = bi
-        j = position[bi]
-    return out
 
 
 def ball_query_np(xyz: np.ndarray, centers: np.ndarray, r2: np.float32, radius: float, k: int,

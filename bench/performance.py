@@ -1,6 +1,6 @@
 """`make bench`: the performance table, every number measured in this one run.
 
-    python bench/bench.py [--device cpu|cuda] [--threads 2] [--train-threads 1] [--quick]
+    python bench/performance.py [--device cpu|cuda] [--threads 2] [--train-threads 1] [--quick]
 
 Sections (each measurement runs in its own child process, so a peak memory is that measurement's):
 - ops: FPS (40k -> 2048) and ball query (2048 centres, r 0.2, k 64) on a room-like 40k cloud:
@@ -229,7 +229,7 @@ def main(argv=None) -> int:
         return 0
     import torch
 
-    command = " ".join(["python bench/bench.py", *(argv if argv is not None else sys.argv[1:])])
+    command = " ".join(["python bench/performance.py", *(argv if argv is not None else sys.argv[1:])])
     device = torch.cuda.get_device_name() if args.device == "cuda" else f"CPU, {torch.get_num_threads()} cores visible"
     lines = [f"## Speed and memory (`{command}`)", "",
              f"{args.device} ({device}); {args.threads} thread(s) for ops and inference, {args.train_threads} for training; "
