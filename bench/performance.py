@@ -12,6 +12,7 @@ Sections (each measurement runs in its own child process, so a peak memory is th
   street at the kitti_* configs' size; EON / plain ratio.
 - training step: forward + loss + backward + Adam on the procedural / street configs at their
   batch size (what `make demo` and the study train), median of 3 after a warm-up; ratio.
+- profile (CPU): the ops that take a training step's time, VoteNet beside EON-VoteNet.
 - scaling: EON-VoteNet and VoteNet inference time and peak memory at 20k-160k points, with the
   fitted exponent of time ~ P^a (least squares on logs).
 
@@ -37,8 +38,10 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-INFERENCE_PAIRS = [("VoteNet", "scan2cad_votenet", "EON-VoteNet", "scan2cad_eon_votenet", 40000),
-                   ("PointRCNN", "kitti_pointrcnn", "EON-PointRCNN", "kitti_eon_pointrcnn", 16384)]
+# (plain, config, EON, config, points, timed runs): full-size PointRCNN takes ~50 s a scene on CPU
+# (exact rotated-box NMS over its 9000 candidates), so it is timed once after the warm-up
+INFERENCE_PAIRS = [("VoteNet", "scan2cad_votenet", "EON-VoteNet", "scan2cad_eon_votenet", 40000, None),
+                   ("PointRCNN", "kitti_pointrcnn", "EON-PointRCNN", "kitti_eon_pointrcnn", 16384, 1)]
 TRAINING_PAIRS = [("VoteNet", "procedural_votenet", "EON-VoteNet", "procedural_eon_votenet"),
                   ("PointRCNN", "street_pointrcnn", "EON-PointRCNN", "street_eon_pointrcnn")]
 SCALING_POINTS = [20000, 40000, 80000, 160000]
@@ -182,7 +185,37 @@ def child_ops(spec: dict) -> dict:
     return out
 
 
-CHILDREN = {"inference": child_inference, "training": child_training, "ops": child_ops}
+def child_profile(spec: dict) -> dict:
+    """Where one training step's time goes: the top ops by self CPU time, with their input shapes."""
+    import torch
+    from torch.profiler import ProfilerActivity, profile
+
+    step_spec = dict(spec, runs=1)
+    child_training(step_spec)  # builds, warms up and times; the profiled step follows
+    from eon.experiment import build_dataset, build_model
+    from eon.pipeline import make_collate
+    from eon.train.trainer import ModelWithLoss, SeededScenes
+
+    config = _config(spec["config"], None, train=True)
+    torch.manual_seed(0)
+    detector, loss = build_model(config)
+    detector.train()
+    dataset = SeededScenes(build_dataset(config.data, "train", train=True), 0, 0)
+    batch = make_collate(config.data.max_objects)([dataset[i] for i in range(config.train.batch_size)])
+    model = ModelWithLoss(detector, loss)
+    model(batch.clone())["total"].backward()  # warm-up
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        model(batch.clone())["total"].backward()
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    by_op = sorted(events, key=lambda e: -e.self_cpu_time_total)[: spec.get("top", 8)]
+    shaped = sorted(prof.key_averages(group_by_input_shape=True), key=lambda e: -e.self_cpu_time_total)[:5]
+    return {"total_ms": total / 1000,
+            "ops": [[e.key, e.self_cpu_time_total / 1000, 100 * e.self_cpu_time_total / total] for e in by_op],
+            "shapes": [[e.key, e.self_cpu_time_total / 1000, str(e.input_shapes)[:90]] for e in shaped]}
+
+
+CHILDREN = {"inference": child_inference, "training": child_training, "ops": child_ops, "profile": child_profile}
 
 
 def measure(kind: str, threads: int, **spec) -> dict:
@@ -253,9 +286,10 @@ def main(argv=None) -> int:
         print("\n".join(lines[-8:]), flush=True)
 
     lines += ["### Inference, batch 1", "", "| detector | points | ms | peak MB | EON / plain |", "|---|---|---|---|---|"]
-    for plain_name, plain_cfg, eon_name, eon_cfg, points in INFERENCE_PAIRS:
-        plain = measure("inference", args.threads, config=plain_cfg, points=points, runs=args.runs, device=args.device)
-        eon = measure("inference", args.threads, config=eon_cfg, points=points, runs=args.runs, device=args.device)
+    for plain_name, plain_cfg, eon_name, eon_cfg, points, runs in INFERENCE_PAIRS:
+        runs = runs or args.runs
+        plain = measure("inference", args.threads, config=plain_cfg, points=points, runs=runs, device=args.device)
+        eon = measure("inference", args.threads, config=eon_cfg, points=points, runs=runs, device=args.device)
         lines.append(f"| {plain_name} ({plain_cfg}) | {points} | {_cell(plain, 'ms')} | {_cell(plain, 'peak_mb')} | |")
         lines.append(f"| {eon_name} ({eon_cfg}) | {points} | {_cell(eon, 'ms')} | {_cell(eon, 'peak_mb')} | "
                      f"{_ratio(eon, plain)} |")
@@ -271,6 +305,19 @@ def main(argv=None) -> int:
                          f"{_cell(res, 'scenes_per_s', '{:.1f}')} | {_cell(res, 'peak_mb')} | {ratio} |")
         print("\n".join(lines[-2:]), flush=True)
     lines.append("")
+
+    if args.device == "cpu":
+        lines += ["### Where a training step's time goes (torch.profiler, forward + backward, self CPU time)", ""]
+        for name, cfg in (("VoteNet", "procedural_votenet"), ("EON-VoteNet", "procedural_eon_votenet")):
+            prof = measure("profile", args.train_threads, config=cfg, device="cpu")
+            if "error" in prof:
+                lines += [f"{name}: {prof['error']}", ""]
+                continue
+            lines += [f"{name} ({cfg}), {prof['total_ms']:.0f} ms profiled: " + ", ".join(
+                f"{op} {ms:.0f} ms ({share:.0f}%)" for op, ms, share in prof["ops"]) + ".", "",
+                "Largest by input shape: " + "; ".join(f"{op} {ms:.0f} ms {shape}" for op, ms, shape in prof["shapes"]),
+                ""]
+        print("\n".join(lines[-6:]), flush=True)
 
     points = SCALING_POINTS[:3] if args.quick else SCALING_POINTS
     lines += ["### Scaling of inference with the number of points (scan2cad configs, batch 1)", "",
