@@ -11,6 +11,28 @@ import sys
 from pathlib import Path
 
 
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (a count of steps, scenes or rotations)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
+    return value
+
+
+def _refuse_overwriting_inputs(args, outputs: tuple[str, ...], inputs: tuple[str, ...]) -> None:
+    """ValueError when an output flag names the same file as an input (which it would destroy)."""
+    given = {name: Path(getattr(args, name)).resolve() for name in inputs if getattr(args, name, None)}
+    for out in outputs:
+        value = getattr(args, out, None)
+        for name, path in given.items():
+            if value and Path(value).resolve() == path:
+                what = "the input cloud" if name == "input" else f"the --{name.replace('_', '-')} file"
+                raise ValueError(f"--{out} {value} is {what}: refusing to overwrite it")
+
+
 def _experiment(args):
     from eon.experiment import load_experiment
 
@@ -77,6 +99,7 @@ def cmd_verify(args) -> int:
 def cmd_predict(args) -> int:
     from eon.predict import predict_file
 
+    _refuse_overwriting_inputs(args, ("out", "rrd", "ply"), ("input", "checkpoint", "config", "calib"))
     predict_file(args.checkpoint, args.input, out=args.out, config=args.config, rrd=args.rrd, ply=args.ply,
                  overrides=args.overrides, score_threshold=args.score_threshold, num_features=args.features,
                  calib=args.calib, label_2=args.label_2)
@@ -142,20 +165,20 @@ def build_parser() -> argparse.ArgumentParser:
     config_args(p)
     p.add_argument("--out", help="run directory (default runs/<config name>)")
     p.add_argument("--resume", action="store_true", help="continue from the run directory's last checkpoint")
-    p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps")
+    p.add_argument("--max-steps", type=positive_int, default=None, help="stop after this many optimizer steps")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("eval", help="evaluate a checkpoint (mAP@0.25/0.5)")
     config_args(p, "required")
     p.add_argument("--out", help="write the metrics JSON here")
-    p.add_argument("--max-scenes", type=int, default=None)
+    p.add_argument("--max-scenes", type=positive_int, default=None)
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("verify", help="check the equivariance contract of a model")
     config_args(p, "optional")
-    p.add_argument("--scenes", type=int, default=2, help="procedural scenes to test")
-    p.add_argument("--rotations", type=int, default=None, help="order N of the rotation group to test")
+    p.add_argument("--scenes", type=positive_int, default=2, help="procedural scenes to test")
+    p.add_argument("--rotations", type=positive_int, default=None, help="order N of the rotation group to test")
     p.add_argument("--tolerance", type=float, default=1e-4)
     p.set_defaults(func=cmd_verify)
 

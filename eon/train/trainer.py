@@ -295,7 +295,8 @@ class Trainer:
 
         previous_handlers = self._install_signal_handlers()
         try:
-            while self.epoch < self.config.epochs:
+            # a resumed run already at max_steps trains nothing more
+            while self.epoch < self.config.epochs and (max_steps is None or self.step < max_steps):
                 if self._train_epoch(max_steps):
                     break
         except KeyboardInterrupt:

@@ -25,3 +25,31 @@ def test_verify_passes_for_the_shipped_eon_configs(config, capsys):
 def test_verify_fails_for_the_shipped_votenet_config(capsys):
     assert main(["verify", "procedural_votenet"]) == 1
     assert "FAIL" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv,flag", [
+    (["verify", "procedural_eon_votenet", "--rotations", "-2"], "--rotations"),
+    (["verify", "procedural_eon_votenet", "--rotations", "0"], "--rotations"),
+    (["verify", "procedural_eon_votenet", "--scenes", "0"], "--scenes"),
+    (["train", "procedural_votenet", "--max-steps", "0"], "--max-steps"),
+    (["eval", "procedural_votenet", "--checkpoint", "x.pt", "--max-scenes", "-1"], "--max-scenes"),
+])
+def test_counts_below_one_are_refused_naming_the_flag(argv, flag, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {flag}: must be a positive integer" in err
+
+
+@pytest.mark.parametrize("flag", ["--ply", "--out", "--rrd"])
+def test_predict_refuses_to_write_over_its_input_cloud_or_checkpoint(tmp_path, flag, capsys):
+    cloud, checkpoint = tmp_path / "cloud.ply", tmp_path / "model.pt"
+    cloud.write_bytes(b"ply data that must survive")
+    checkpoint.write_bytes(b"weights that must survive")
+    assert main(["predict", str(cloud), "--checkpoint", str(checkpoint), flag, str(cloud)]) == 2
+    assert "is the input cloud: refusing to overwrite it" in capsys.readouterr().err
+    assert main(["predict", str(cloud), "--checkpoint", str(checkpoint), flag, str(checkpoint)]) == 2
+    assert "is the --checkpoint file" in capsys.readouterr().err
+    assert cloud.read_bytes() == b"ply data that must survive"
+    assert checkpoint.read_bytes() == b"weights that must survive"

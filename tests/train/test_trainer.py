@@ -74,6 +74,12 @@ def test_resume_in_the_middle_of_an_epoch_repeats_the_run_exactly(tmp_path, refe
     _assert_same_run(tmp_path, reference)
 
 
+def test_resume_at_max_steps_trains_no_further_step(tmp_path):
+    assert make_trainer(tmp_path).fit(max_steps=2)["step"] == 2
+    assert make_trainer(tmp_path).fit(resume="auto", max_steps=2)["step"] == 2
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["step"] == 2
+
+
 class InterruptingLoss(dummy.TinyLoss):
     """Raises KeyboardInterrupt inside the forward pass of the given call (a Ctrl-C mid-step)."""
 
