@@ -232,11 +232,20 @@ def load_detector(config: ExperimentConfig, checkpoint: str | Path | None, devic
         try:
             detector.load_state_dict(state["model"])
         except (RuntimeError, KeyError) as err:
-            first = str(err).strip().splitlines()[0]
+            lines = [line.strip() for line in str(err).strip().splitlines() if line.strip()]
+            detail = lines[1] if len(lines) > 1 and lines[0].startswith("Error(s) in loading") else lines[0]
+            differences = _model_differences(state.get("config", {}).get("model", {}), config_dict(config)["model"])
             raise CheckpointError(
-                f"checkpoint {checkpoint}: does not match config {config.name!r} ({first})"
+                f"checkpoint {checkpoint}: does not match config {config.name!r} "
+                f"({'; '.join(differences) + '; ' if differences else ''}{detail[:300]})"
             ) from None
     return detector.to(resolve_device(device) if isinstance(device, str) else device).eval()
+
+
+def _model_differences(saved: dict, asked: dict) -> list[str]:
+    """'model.KEY is A in the checkpoint, B asked' for the top-level model settings that differ."""
+    return [f"model.{key} is {saved[key]!r} in the checkpoint, {asked.get(key)!r} asked"
+            for key in sorted(saved) if key in asked and saved[key] != asked[key]]
 
 
 def write_json(path: str | Path, data) -> Path:

@@ -78,6 +78,21 @@ def test_checkpoint_config_mismatch_is_one_clear_error(tmp_path):
     assert torch.load(path, weights_only=True)["step"] == 0
 
 
+@pytest.mark.parametrize("rotations", [3, 8])
+def test_weights_of_another_group_order_are_refused_naming_the_setting(tmp_path, rotations):
+    from eon.experiment import config_dict
+    from eon.train.checkpoint import FORMAT, CheckpointError, save_checkpoint
+    from tests.detectors.tiny import TINY_OVERRIDES
+
+    c4 = load_experiment("procedural_eon_votenet", TINY_OVERRIDES)
+    path = save_checkpoint(tmp_path / "c4.pt", {"format": FORMAT, "step": 0, "epoch": 0, "batch_in_epoch": 0,
+                                                 "model": load_detector(c4, None).state_dict(), "optimizer": {},
+                                                 "config": config_dict(c4)})
+    other = load_experiment("procedural_eon_votenet", [*TINY_OVERRIDES, f"model.num_rotations={rotations}"])
+    with pytest.raises(CheckpointError, match=f"model.num_rotations is 4 in the checkpoint, {rotations} asked"):
+        load_detector(other, path)
+
+
 def test_cli_reports_bad_config_in_one_line(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("base: procedural_eon_votenet\ndata: {num_pointz: 3}\n")
