@@ -284,6 +284,14 @@ class Trainer:
         """
         if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 0):
             raise ValueError(f"max_steps must be None or an integer >= 0, got {max_steps!r}")
+        lock = lock_run_dir(self.run_dir) if self.dist.is_main else None
+        try:
+            return self._fit(resume, max_steps)
+        finally:
+            if lock is not None:
+                lock.unlink(missing_ok=True)
+
+    def _fit(self, resume, max_steps: int | None) -> dict:
         if self.config.num_threads:
             torch.set_num_threads(self.config.num_threads)
         path = self._resume_path(resume)
@@ -531,6 +539,40 @@ class Trainer:
         if signum == signal.SIGINT and self._stop_signal is not None:
             raise KeyboardInterrupt  # a second Ctrl-C: stop now (last.pt is still written)
         self._stop_signal = signum
+
+
+def lock_run_dir(run_dir: Path) -> Path:
+    """Take ``run_dir/.train.lock`` (holding this process's pid) so that two trainings never write
+    one run directory at once; a lock whose process is gone is taken over. Returns the lock path."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lock = run_dir / ".train.lock"
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                holder = int(lock.read_text().strip() or 0)
+            except (OSError, ValueError):
+                holder = 0
+            if holder and holder != os.getpid() and _process_alive(holder):
+                raise ValueError(f"run directory {run_dir} is in use by another training (pid {holder}); "
+                                 f"wait for it to end, or use another --out") from None
+            lock.unlink(missing_ok=True)  # left by a process that is gone
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(str(os.getpid()))
+        return lock
+    raise ValueError(f"could not lock run directory {run_dir} ({lock})")
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _memory_mb(device: torch.device) -> float:

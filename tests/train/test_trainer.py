@@ -80,6 +80,24 @@ def test_resume_at_max_steps_trains_no_further_step(tmp_path):
     assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["step"] == 2
 
 
+def test_a_run_directory_in_use_by_another_training_is_refused(tmp_path):
+    import subprocess
+    import sys
+
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        (tmp_path / ".train.lock").write_text(str(other.pid))
+        with pytest.raises(ValueError, match=f"in use by another training \\(pid {other.pid}\\)"):
+            make_trainer(tmp_path).fit(max_steps=1)
+        assert not (tmp_path / "checkpoints" / "last.pt").exists()
+    finally:
+        other.kill()
+        other.wait()
+    # the holder is gone: its lock is taken over, and released at the end
+    assert make_trainer(tmp_path).fit(max_steps=1)["step"] == 1
+    assert not (tmp_path / ".train.lock").exists()
+
+
 class InterruptingLoss(dummy.TinyLoss):
     """Raises KeyboardInterrupt inside the forward pass of the given call (a Ctrl-C mid-step)."""
 
