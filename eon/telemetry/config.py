@@ -19,6 +19,7 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 # A key-expression chunk: no separators, wildcards or special characters of zenoh.
 _CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
 _ENDPOINT = re.compile(r"^[a-z0-9]+/\S+$")
+_PORT = re.compile(r"^(?:tcp|udp|tls|quic|ws)/.+:(\d+)(?:#.*)?$")
 
 
 def check_run_name(run: str, source: str = "telemetry run") -> str:
@@ -39,6 +40,9 @@ def check_endpoints(endpoints: Any, what: str) -> list[str]:
             raise ValueError(
                 f"telemetry {what}: bad endpoint {ep!r} (expected e.g. 'tcp/127.0.0.1:7447')"
             )
+        port = _PORT.search(ep)
+        if port and not 0 <= int(port.group(1)) <= 65535:
+            raise ValueError(f"telemetry {what}: endpoint {ep!r} has port {port.group(1)}, outside 0-65535")
     return list(endpoints)
 
 

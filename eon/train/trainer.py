@@ -140,6 +140,9 @@ def resolve_device(device: str) -> torch.device:
         raise ValueError(f"TrainConfig.device {device!r} is not a device (use auto, cpu, cuda or cuda:N)") from None
     if resolved.type not in ("cpu", "cuda"):
         raise ValueError(f"TrainConfig.device {device!r}: only cpu and cuda are supported")
+    if resolved.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r} asked for, but this torch has no CUDA device "
+                         f"(torch {torch.__version__}; use cpu or auto)")
     return resolved
 
 

@@ -186,6 +186,8 @@ def test_config_validation():
         ({"run": "*"}, "run name"),
         ({"listen": "tcp/127.0.0.1:7447"}, "list of endpoints"),
         ({"connect": ["127.0.0.1:7447"]}, "bad endpoint"),
+        ({"connect": ["tcp/127.0.0.1:99999"]}, "port 99999, outside 0-65535"),
+        ({"listen": ["udp/127.0.0.1:70000"]}, "port 70000"),
         ({"queue_size": 0}, "queue_size"),
         ({"probe_every": -1}, "probe_every"),
         ({"enabled": "yes"}, "enabled"),

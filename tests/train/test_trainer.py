@@ -257,3 +257,12 @@ def test_num_threads_sets_the_processes_torch_threads(tmp_path):
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message of a torch without CUDA")
+def test_cuda_on_a_torch_without_cuda_is_one_clear_error():
+    from eon.train.trainer import resolve_device
+
+    with pytest.raises(ValueError, match="no CUDA device"):
+        resolve_device("cuda")
+    assert resolve_device("auto").type == "cpu"
