@@ -517,6 +517,9 @@ class Trainer:
 
     def _prepare_run_dir(self) -> None:
         self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+        # half-written checkpoints of a killed run (the run directory is locked: none is being written)
+        for stale in self.checkpoint_dir.glob(".*.pt.*.tmp"):
+            stale.unlink(missing_ok=True)
         plain = json.loads(json.dumps(self.resolved_config, default=str))  # tuples -> lists etc.
         (self.run_dir / "config.yaml").write_text(yaml.safe_dump(plain, sort_keys=False))
         # drop what an interrupted run logged after its last checkpoint (all of it for a fresh

@@ -93,9 +93,13 @@ def test_a_run_directory_in_use_by_another_training_is_refused(tmp_path):
     finally:
         other.kill()
         other.wait()
-    # the holder is gone: its lock is taken over, and released at the end
+    # the holder is gone: its lock is taken over, its half-written checkpoint removed, and the
+    # lock released at the end
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / ".last.pt.abc123.tmp").write_bytes(b"half a checkpoint")
     assert make_trainer(tmp_path).fit(max_steps=1)["step"] == 1
     assert not (tmp_path / ".train.lock").exists()
+    assert not list((tmp_path / "checkpoints").glob("*.tmp"))
 
 
 class InterruptingLoss(dummy.TinyLoss):
