@@ -80,6 +80,15 @@ def prepare_scene(mesh: Path, entry: dict, class_map: ShapeNetClassMap, annotati
     }
 
 
+def _readable_cache(path: Path) -> bool:
+    """True when a prepared scene file opens and holds its arrays (a truncated one is redone)."""
+    try:
+        with np.load(path) as data:
+            return all(data[key].size >= 0 for key in ("points", "boxes", "labels"))
+    except Exception:  # noqa: BLE001 - any unreadable file (BadZipFile, EOFError, KeyError, ...) is redone
+        return False
+
+
 def prepare_scannet(scans_dir, scan2cad_file, out_dir, splits_dir=None, progress: bool = True) -> PrepareReport:
     """Write ``out_dir/<scene>.npz`` for every scan in ``scans_dir`` that Scan2CAD annotates.
 
@@ -101,6 +110,8 @@ def prepare_scannet(scans_dir, scan2cad_file, out_dir, splits_dir=None, progress
     out_dir.mkdir(parents=True, exist_ok=True)
 
     scans = find_scans(scans_dir)
+    if not scans:
+        raise ValueError(f"{scans_dir}: no ScanNet scans found (expected scene*/scene*_vh_clean_2.ply)")
     report = PrepareReport(
         unannotated=[s for s in scans if s not in annotations],
         missing=sorted(s for s in annotations if s not in scans),
@@ -110,7 +121,7 @@ def prepare_scannet(scans_dir, scan2cad_file, out_dir, splits_dir=None, progress
         if progress:
             print(f"\rprepare scannet [{i + 1}/{len(todo)}] {scene}", end="", file=sys.stderr, flush=True)
         target = out_dir / f"{scene}.npz"
-        if target.exists():
+        if target.exists() and _readable_cache(target):
             report.skipped.append(scene)
             continue
         try:

@@ -200,6 +200,15 @@ def test_prepare_goes_on_past_a_broken_scene_and_restarts(tmp_path, ply, annotat
 
     again = prepare_scannet(scans, annotation, out, SPLITS, progress=False)
     assert again.written == [] and again.skipped == ["scene0470_00"]
+    # a prepared file cut short (a kill mid-copy, a full disk) is prepared again, not counted as done
+    whole = (out / "scene0470_00.npz").read_bytes()
+    (out / "scene0470_00.npz").write_bytes(whole[: len(whole) // 2])
+    redone = prepare_scannet(scans, annotation, out, SPLITS, progress=False)
+    assert redone.written == ["scene0470_00"] and (out / "scene0470_00.npz").read_bytes() == whole
+    empty = tmp_path / "no_scans"
+    empty.mkdir()
+    with pytest.raises(ValueError, match="no ScanNet scans found"):
+        prepare_scannet(empty, annotation, out, SPLITS, progress=False)
 
     dataset = ScanNetScan2CAD(out, "train")  # scene0470_00 is in the Scan2CAD train list
     assert len(dataset) == 1 and len(ScanNetScan2CAD(out, "val")) == 0
