@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import warnings
 from pathlib import Path
 
 import torch
@@ -60,9 +61,11 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path}: no such file")
     try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():  # torch's warnings about foreign files restate the error
+            warnings.simplefilter("ignore")
+            state = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # truncated file, foreign pickle, ...
-        raise CheckpointError(f"checkpoint {path}: cannot be read ({type(exc).__name__}: {exc})") from exc
+        raise CheckpointError(f"checkpoint {path}: {_unreadable_reason(exc)}") from None
     if not isinstance(state, dict):
         raise CheckpointError(f"checkpoint {path}: expected a dict, got {type(state).__name__}")
     missing = [k for k in REQUIRED_KEYS if k not in state]
@@ -71,6 +74,20 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     if state["format"] != FORMAT:
         raise CheckpointError(f"checkpoint {path}: format {state['format']!r}, expected {FORMAT!r}")
     return state
+
+
+def _unreadable_reason(exc: Exception) -> str:
+    """One line on why torch.load failed, without torch's advice to unpickle untrusted code."""
+    text = str(exc)
+    if "Unsupported global" in text:
+        return ("holds Python objects beyond tensors and plain values (not an EON checkpoint; "
+                "EON never unpickles arbitrary objects)")
+    if "Weights only load failed" in text:
+        return "is not a torch checkpoint (its bytes do not unpickle)"
+    if isinstance(exc, (EOFError, RuntimeError)) and ("zip" in text.lower() or "EOF" in text or not text):
+        return "is truncated or not a torch file (an interrupted copy? the run's epoch_*.pt files are kept intact)"
+    first = text.strip().splitlines()[0] if text.strip() else ""
+    return f"cannot be read ({type(exc).__name__}: {first[:200]})"
 
 
 def _fsync_dir(directory: Path) -> None:

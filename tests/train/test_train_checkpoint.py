@@ -49,8 +49,18 @@ def test_bad_files_raise_checkpoint_error_naming_the_file(tmp_path):
     truncated = tmp_path / "truncated.pt"
     save_checkpoint(truncated, _state(1))
     truncated.write_bytes(truncated.read_bytes()[:100])
-    with pytest.raises(CheckpointError, match="truncated.pt: cannot be read"):
+    with pytest.raises(CheckpointError, match="truncated.pt: is truncated or not a torch file"):
         load_checkpoint(truncated)
+    noise = tmp_path / "noise.pt"
+    noise.write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(CheckpointError, match="noise.pt: is not a torch checkpoint") as err:
+        load_checkpoint(noise)
+    assert "weights_only" not in str(err.value)  # torch's advice to unpickle anyway stays out
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"model": __import__("argparse").Namespace(a=1)}, foreign)
+    with pytest.raises(CheckpointError, match="foreign.pt: holds Python objects beyond tensors") as err:
+        load_checkpoint(foreign)
+    assert "weights_only" not in str(err.value)
     partial = save_checkpoint(tmp_path / "partial.pt", {"format": FORMAT, "step": 1})
     with pytest.raises(CheckpointError, match=r"partial.pt: missing keys \['epoch'"):
         load_checkpoint(partial)
