@@ -17,7 +17,7 @@ from eon.data.kitti import IMAGE_SHAPE, image_boxes, lidar_to_camera_boxes, obse
 from eon.eval.indoor import IndoorEvaluator, format_table
 from eon.eval.kitti import KittiEvaluator, format_kitti_table, gt_frame_from_annotations
 from eon.experiment import OUTDOOR_DATASETS, ExperimentConfig, build_dataset, build_model, class_names, config_dict
-from eon.train.checkpoint import CheckpointError, load_checkpoint
+from eon.train.checkpoint import CheckpointError, load_checkpoint, model_differences
 from eon.train.trainer import SeededScenes, Trainer, resolve_device, seed_everything
 
 
@@ -234,18 +234,12 @@ def load_detector(config: ExperimentConfig, checkpoint: str | Path | None, devic
         except (RuntimeError, KeyError) as err:
             lines = [line.strip() for line in str(err).strip().splitlines() if line.strip()]
             detail = lines[1] if len(lines) > 1 and lines[0].startswith("Error(s) in loading") else lines[0]
-            differences = _model_differences(state.get("config", {}).get("model", {}), config_dict(config)["model"])
+            differences = model_differences(state.get("config"), config_dict(config))
             raise CheckpointError(
                 f"checkpoint {checkpoint}: does not match config {config.name!r} "
                 f"({'; '.join(differences) + '; ' if differences else ''}{detail[:300]})"
             ) from None
     return detector.to(resolve_device(device) if isinstance(device, str) else device).eval()
-
-
-def _model_differences(saved: dict, asked: dict) -> list[str]:
-    """'model.KEY is A in the checkpoint, B asked' for the top-level model settings that differ."""
-    return [f"model.{key} is {saved[key]!r} in the checkpoint, {asked.get(key)!r} asked"
-            for key in sorted(saved) if key in asked and saved[key] != asked[key]]
 
 
 def write_json(path: str | Path, data) -> Path:

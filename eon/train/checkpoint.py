@@ -14,6 +14,7 @@ so it loads with ``weights_only=True``. Its keys (written by `eon.train.trainer.
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 import warnings
@@ -74,6 +75,17 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     if state["format"] != FORMAT:
         raise CheckpointError(f"checkpoint {path}: format {state['format']!r}, expected {FORMAT!r}")
     return state
+
+
+def model_differences(saved: dict, asked: dict) -> list[str]:
+    """'model.KEY is A in the checkpoint, B asked' for each top-level ``model`` setting of two
+    experiment dicts (a checkpoint's ``config`` and the one asked for) that differs."""
+    def plain(config):  # tuples -> lists etc., as in config.yaml
+        return json.loads(json.dumps((config or {}).get("model", {}), default=str))
+
+    saved, asked = plain(saved), plain(asked)
+    return [f"model.{key} is {saved[key]!r} in the checkpoint, {asked.get(key)!r} asked"
+            for key in sorted(saved) if key in asked and saved[key] != asked[key]]
 
 
 def _unreadable_reason(exc: Exception) -> str:

@@ -42,7 +42,7 @@ from tensordict.nn import TensorDictSequential
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
-from eon.train.checkpoint import FORMAT, CheckpointError, load_checkpoint, save_checkpoint
+from eon.train.checkpoint import FORMAT, CheckpointError, load_checkpoint, model_differences, save_checkpoint
 from eon.train.distributed import (
     EpochSampler,
     all_reduce_mean,
@@ -472,6 +472,10 @@ class Trainer:
     def load(self, path: str | os.PathLike) -> None:
         """Restore model, loss, optimizer, scaler and position from a checkpoint."""
         state = load_checkpoint(path, map_location=self.device)
+        differences = model_differences(state.get("config"), self.resolved_config)
+        if differences:  # resuming with other model overrides would silently rewrite config.yaml
+            raise CheckpointError(f"checkpoint {path}: the run was trained with other model settings ("
+                                  + "; ".join(differences) + "); resume with the run's settings or use another --out")
         try:
             self.model.load_state_dict(state["model"])
             self.loss_module.load_state_dict(state.get("loss_module", {}))

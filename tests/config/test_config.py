@@ -100,3 +100,18 @@ def test_cli_reports_bad_config_in_one_line(tmp_path):
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "data.num_pointz" in lines[0] and str(bad) in lines[0]
+
+
+def test_resume_with_other_model_settings_is_refused_naming_them(tmp_path):
+    from eon.pipeline import train
+    from eon.train.checkpoint import CheckpointError
+    from tests.detectors.tiny import TINY_OVERRIDES
+
+    small = [*TINY_OVERRIDES, "data.procedural.num_val_scenes=1", "eval.every_epochs=0"]
+    config = load_experiment("procedural_votenet", small)
+    train(config, tmp_path, max_steps=1)
+    before = (tmp_path / "config.yaml").read_text()
+    other = load_experiment("procedural_votenet", [*small, "model.num_proposals=8"])
+    with pytest.raises(CheckpointError, match="model.num_proposals is 16 in the checkpoint, 8 asked"):
+        train(other, tmp_path, resume="auto", max_steps=2)
+    assert (tmp_path / "config.yaml").read_text() == before
