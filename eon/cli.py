@@ -138,6 +138,9 @@ def cmd_monitor(args) -> int:
 def cmd_launch(args) -> int:
     from eon.train.distributed import launch
 
+    _experiment(args)  # a bad config or override is one line here, not one per rank
+    if args.nproc < 1:
+        raise ValueError(f"--nproc must be a positive integer, got {args.nproc}")
     argv = ["train", args.config, *args.overrides]
     if args.out:
         argv += ["--out", args.out]

@@ -53,3 +53,13 @@ def test_predict_refuses_to_write_over_its_input_cloud_or_checkpoint(tmp_path, f
     assert "is the --checkpoint file" in capsys.readouterr().err
     assert cloud.read_bytes() == b"ply data that must survive"
     assert checkpoint.read_bytes() == b"weights that must survive"
+
+
+def test_launch_validates_the_config_before_spawning_ranks(monkeypatch, capsys):
+    import eon.train.distributed as distributed
+
+    spawned = []
+    monkeypatch.setattr(distributed, "launch", lambda *a, **k: spawned.append(a) or 0)
+    assert main(["launch", "--nproc", "2", "procedural_votenet", "model.num_proposalz=3"]) == 2
+    assert "model.num_proposalz" in capsys.readouterr().err and not spawned
+    assert main(["launch", "--nproc", "0", "procedural_votenet"]) == 2 and not spawned
