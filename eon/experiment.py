@@ -163,8 +163,19 @@ def resolve_config_path(name_or_path: str | Path) -> Path:
 def load_experiment(name_or_path: str | Path, overrides: list[str] = ()) -> ExperimentConfig:
     """Load, merge onto its ``base`` (if any), apply overrides, validate."""
     path = resolve_config_path(name_or_path)
-    data = apply_overrides(load_config_tree(path), list(overrides))
-    return from_dict(experiment_class(data), data, source=str(path))
+    tree = load_config_tree(path)
+    data = apply_overrides(tree, list(overrides))
+    try:
+        return from_dict(experiment_class(data), data, source=str(path))
+    except ConfigError as err:
+        if overrides:  # a bad value or key that only an override brought in is the command line's
+            try:
+                from_dict(experiment_class(tree), tree, source=str(path))
+            except ConfigError:
+                raise err from None
+            given = " ".join(overrides)
+            raise ConfigError(str(err).replace(str(path), f"command-line override ({given}) on {path.name}", 1)) from None
+        raise
 
 
 def load_config_tree(path: Path, seen: tuple = ()) -> dict:

@@ -115,3 +115,10 @@ def test_resume_with_other_model_settings_is_refused_naming_them(tmp_path):
     with pytest.raises(CheckpointError, match="model.num_proposals is 16 in the checkpoint, 8 asked"):
         train(other, tmp_path, resume="auto", max_steps=2)
     assert (tmp_path / "config.yaml").read_text() == before
+
+
+def test_a_bad_override_is_named_as_the_command_line_not_the_yaml_file():
+    with pytest.raises(ConfigError, match=r"command-line override \(model.num_proposalz=3\) on procedural_votenet.yaml"):
+        load_experiment("procedural_votenet", ["model.num_proposalz=3"])
+    with pytest.raises(ConfigError, match="command-line override"):
+        load_experiment("procedural_votenet", ["train.lr=-1"])
