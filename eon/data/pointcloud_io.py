@@ -30,6 +30,10 @@ EXTENSIONS = (".ply", ".pcd", ".bin", ".npy")
 BOX_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
 
 
+# float32 squared distances overflow near 1e19 and lose centimetres beyond ~1e5 m
+MAX_COORDINATE = 1e5
+
+
 def read_point_cloud(path, num_features: int = 0) -> tuple[np.ndarray, np.ndarray | None]:
     """Read a point cloud file: (points float32 [N,3], features float32 [N,F] or None).
 
@@ -57,6 +61,10 @@ def read_point_cloud(path, num_features: int = 0) -> tuple[np.ndarray, np.ndarra
         raise ValueError(f"{path}: {int((~finite).sum())} of {len(points)} points have NaN/inf coordinates")
     if features is not None and not np.isfinite(features).all():
         raise ValueError(f"{path}: point features contain NaN/inf")
+    largest = float(np.abs(points).max())
+    if largest > MAX_COORDINATE:
+        raise ValueError(f"{path}: coordinates reach {largest:.3g} m; expected metres within "
+                         f"{MAX_COORDINATE:.0e} m of the origin (other units, or georeferenced: recentre the cloud)")
     return points, features
 
 

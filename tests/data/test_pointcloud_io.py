@@ -79,6 +79,11 @@ def test_errors_name_the_file_and_the_problem(tmp_path, cloud):
     np.save(tmp_path / "nan.npy", bad)
     with pytest.raises(ValueError, match=r"nan\.npy: 2 of 200 points have NaN/inf coordinates"):
         read_point_cloud(tmp_path / "nan.npy")
+    huge = points.copy()
+    huge[7] = 1e30
+    np.save(tmp_path / "huge.npy", huge)
+    with pytest.raises(ValueError, match=r"huge\.npy: coordinates reach 1e\+30 m"):
+        read_point_cloud(tmp_path / "huge.npy")
     np.save(tmp_path / "flat.npy", points[:, :2])
     with pytest.raises(ValueError, match=r"flat\.npy: expected a numeric array of shape \[N, >=3\]"):
         read_point_cloud(tmp_path / "flat.npy")
