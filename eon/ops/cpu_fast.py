@@ -3,13 +3,17 @@
 Each returns exactly the indices of the pure torch path: candidates may come from a grid or a k-d
 tree (double precision), but selection always uses float32 squared distances computed as
 ``(dx*dx + dy*dy) + dz*dz`` (the torch formula, bit for bit) with the same tie rules.
-numba and scipy are imported inside the functions so that ``import eon`` stays light; numba caches
-its compiled kernels next to this file.
+This module is imported only when a fast path runs (``eon.ops`` imports it inside the ops), so
+``import eon`` stays light; numba caches the compiled kernels next to this file.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
+
+# no fastmath: the squared distance must be the float32 ``(dx*dx + dy*dy) + dz*dz``
+_compiled = njit(cache=True, nogil=True)
 
 # Relative slack for candidate radii (k-d tree, grid cells). Float32 squared distances are within
 # ~5 * 2^-24 of the exact ones, so this is far more than enough; extra candidates are filtered out
@@ -26,9 +30,27 @@ def farthest_point_sample_np(xyz: np.ndarray, n: int, bucket: int = 64) -> np.nd
     closer to c than that point's current min-distance, so a cell whose box lies farther from c
     than its best distance is skipped whole; the next pick is the best over the cells.
     """
-    return _kernel("_fps_buckets")(np.ascontiguousarray(xyz, np.float32), int(n), int(bucket))
+    return _fps_buckets(np.ascontiguousarray(xyz, np.float32), int(n), int(bucket))
 
 
+@_compiled
+def _counting_sort(key, num_cells):  # pragma: no cover - compiled by numba
+    """(start [num_cells+1], order [P]): the points of cell c are order[start[c]:start[c+1]], in
+    index order."""
+    start = np.zeros(num_cells + 1, np.int64)
+    for p in range(key.shape[0]):
+        start[key[p] + 1] += 1
+    for c in range(num_cells):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(key.shape[0], np.int64)
+    for p in range(key.shape[0]):
+        order[fill[key[p]]] = p
+        fill[key[p]] += 1
+    return start, order
+
+
+@_compiled
 def _fps_buckets(xyz, n, bucket):  # pragma: no cover - compiled by numba
     num = xyz.shape[0]
     lo = np.empty(3, np.float64)
@@ -46,16 +68,7 @@ def _fps_buckets(xyz, n, bucket):  # pragma: no cover - compiled by numba
         for a in range(3):
             cell = cell * dims[a] + min(int((xyz[p, a] - lo[a]) / extent[a] * dims[a]), dims[a] - 1)
         key[p] = cell
-    count = np.zeros(dims[0] * dims[1] * dims[2] + 1, np.int64)  # counting sort: by cell, then index
-    for p in range(num):
-        count[key[p] + 1] += 1
-    for c in range(len(count) - 1):
-        count[c + 1] += count[c]
-    fill = count[:-1].copy()
-    order = np.empty(num, np.int64)
-    for p in range(num):
-        order[fill[key[p]]] = p
-        fill[key[p]] += 1
+    count, order = _counting_sort(key, dims[0] * dims[1] * dims[2])  # by cell, then index
     starts_list = [0]
     for c in range(len(count) - 1):
         if count[c + 1] > count[c]:
@@ -123,19 +136,6 @@ def _fps_buckets(xyz, n, bucket):  # pragma: no cover - compiled by numba
     return out
 
 
-_KERNELS: dict = {}
-
-
-def _kernel(name: str):
-    """The numba-compiled version of this module's function ``name`` (compiled once, cached on disk)."""
-    if name not in _KERNELS:
-        from numba import njit
-
-        # no fastmath: the squared distance must be the float32 ``(dx*dx + dy*dy) + dz*dz``
-        _KERNELS[name] = njit(cache=True, nogil=True)(globals()[name])
-    return _KERNELS[name]
-
-
 def ball_query_np(xyz: np.ndarray, centers: np.ndarray, r2: np.float32, radius: float, k: int,
                   max_cells: int = 1 << 22) -> tuple[np.ndarray, np.ndarray]:
     """Ball query of one cloud: xyz [P,3], centers [S,3] float32 -> (idx int64 [S,k], count [S]).
@@ -154,10 +154,11 @@ def ball_query_np(xyz: np.ndarray, centers: np.ndarray, r2: np.float32, radius: 
     while np.prod(np.floor(extent / cell) + 1) > max_cells:
         cell *= 2.0
     dims = (np.floor(extent / cell) + 1).astype(np.int64)
-    return _kernel("_ball_query_grid")(np.ascontiguousarray(xyz, np.float32), np.ascontiguousarray(centers, np.float32),
+    return _ball_query_grid(np.ascontiguousarray(xyz, np.float32), np.ascontiguousarray(centers, np.float32),
                                        np.float32(r2), int(k), lo, float(cell), dims)
 
 
+@_compiled
 def _ball_query_grid(xyz, centers, r2, k, lo, cell, dims):  # pragma: no cover - compiled by numba
     num, num_centers = xyz.shape[0], centers.shape[0]
     nx, ny, nz = dims[0], dims[1], dims[2]
@@ -167,16 +168,7 @@ def _ball_query_grid(xyz, centers, r2, k, lo, cell, dims):  # pragma: no cover -
         iy = min(int((xyz[p, 1] - lo[1]) / cell), ny - 1)
         iz = min(int((xyz[p, 2] - lo[2]) / cell), nz - 1)
         cell_of[p] = (ix * ny + iy) * nz + iz
-    start = np.zeros(nx * ny * nz + 1, np.int64)  # counting sort: points of a cell in index order
-    for p in range(num):
-        start[cell_of[p] + 1] += 1
-    for c in range(nx * ny * nz):
-        start[c + 1] += start[c]
-    fill = start[:-1].copy()
-    members = np.empty(num, np.int64)
-    for p in range(num):
-        members[fill[cell_of[p]]] = p
-        fill[cell_of[p]] += 1
+    start, members = _counting_sort(cell_of, nx * ny * nz)
     idx = np.zeros((num_centers, k), np.int64)
     count = np.zeros(num_centers, np.int64)
     hits = np.empty(num, np.int64)
