@@ -190,8 +190,6 @@ def child_profile(spec: dict) -> dict:
     import torch
     from torch.profiler import ProfilerActivity, profile
 
-    step_spec = dict(spec, runs=1)
-    child_training(step_spec)  # builds, warms up and times; the profiled step follows
     from eon.experiment import build_dataset, build_model
     from eon.pipeline import make_collate
     from eon.train.trainer import ModelWithLoss, SeededScenes
