@@ -83,8 +83,8 @@ def prepare_scene(mesh: Path, entry: dict, class_map: ShapeNetClassMap, annotati
 def _readable_cache(path: Path) -> bool:
     """True when a prepared scene file opens and holds its arrays (a truncated one is redone)."""
     try:
-        with np.load(path) as data:
-            return all(data[key].size >= 0 for key in ("points", "boxes", "labels"))
+        with np.load(path) as data:  # opening reads the zip directory at the end of the file
+            return {"points", "boxes", "labels"} <= set(data.files)
     except Exception:  # noqa: BLE001 - any unreadable file (BadZipFile, EOFError, KeyError, ...) is redone
         return False
 
