@@ -102,11 +102,12 @@ def annotated_dataset(dataset):
 
 def kitti_detection_frame(boxes, scores, labels, names, calib, image_shape=IMAGE_SHAPE) -> dict:
     """One frame's detections for `KittiEvaluator` / `write_label_2`: lidar ``boxes`` [D,7],
-    ``scores`` [D], ``labels`` [D] (indices into ``names``) -> {name, bbox, score, boxes, alpha}.
-    The 2D box bounds the box's projection by ``calib`` clipped to the image (zeros when it is
-    not in view); alpha = `observation_angle` of the camera-frame box."""
+    ``scores`` [D], ``labels`` [D] (indices into ``names``) -> {name, bbox, score, boxes, alpha,
+    location, dimensions, rotation_y}: the camera box (label_2 fields) by `lidar_to_camera_boxes`,
+    the 2D box bounding the box's projection by ``calib`` clipped to the image (zeros when it is
+    not in view), alpha = `observation_angle` of the camera-frame box."""
     boxes = torch.as_tensor(boxes).detach().double().cpu().numpy().reshape(-1, 7)
-    location, _, rotation_y = lidar_to_camera_boxes(boxes, calib)
+    location, dimensions, rotation_y = lidar_to_camera_boxes(boxes, calib)
     bbox, _ = image_boxes(boxes, calib, image_shape)
     return {
         "name": [names[int(k)] for k in torch.as_tensor(labels).tolist()],
@@ -114,6 +115,9 @@ def kitti_detection_frame(boxes, scores, labels, names, calib, image_shape=IMAGE
         "score": torch.as_tensor(scores).detach().double().cpu().numpy().reshape(-1),
         "boxes": boxes,
         "alpha": observation_angle(location, rotation_y),
+        "location": location,
+        "dimensions": dimensions,
+        "rotation_y": rotation_y,
     }
 
 

@@ -179,7 +179,7 @@ def write_detections_label_2(path, detections: dict, names, calib) -> Path:
     frame = {k: ([v[i] for i in np.flatnonzero(visible)] if k == "name" else v[visible]) for k, v in frame.items()}
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_label_2(path, frame, calib)
+    write_label_2(path, frame)
     return path
 
 

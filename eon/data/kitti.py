@@ -26,8 +26,13 @@ from eon.data.schema import make_scene
 
 KITTI_CLASSES: tuple[str, ...] = ("Car", "Pedestrian", "Cyclist")
 DIFFICULTY_NAMES: tuple[str, ...] = ("easy", "moderate", "hard")  # index; -1 = unknown
-# (minimum 2D box height px, maximum occlusion level, maximum truncation), KITTI devkit
-_DIFFICULTY_RULES = ((40.0, 0, 0.15), (25.0, 1, 0.30), (25.0, 2, 0.50))
+# The devkit's difficulty rules, easy/moderate/hard: an object belongs to a difficulty when its 2D
+# box is TALLER than the height (strictly: a 40 px car is not easy), and its occlusion level and
+# truncation are at most the maxima (evaluate_object.cpp, clean_data). One rule for the dataset's
+# labels and the evaluator: `difficulty_levels`.
+MIN_HEIGHT = (40.0, 25.0, 25.0)  # px
+MAX_OCCLUSION = (0, 1, 2)
+MAX_TRUNCATION = (0.15, 0.30, 0.50)
 IMAGE_SHAPE = (375, 1242)  # (height, width) px of KITTI's left colour image
 
 
@@ -170,14 +175,21 @@ def lidar_to_camera_boxes(boxes, calib: KittiCalib) -> tuple[np.ndarray, np.ndar
     return location, np.stack([h, w, l], axis=1), _wrap(ry)
 
 
-def difficulty(objects: KittiObjects) -> np.ndarray:
-    """int64 [K]: 0 easy, 1 moderate, 2 hard, -1 unknown or DontCare (KITTI rules on 2D height, occlusion, truncation)."""
-    height = objects.bbox2d[:, 3] - objects.bbox2d[:, 1]
-    level = np.full(len(objects.types), -1, dtype=np.int64)
-    for index in reversed(range(len(_DIFFICULTY_RULES))):  # hardest first, easier levels overwrite
-        min_height, max_occlusion, max_truncation = _DIFFICULTY_RULES[index]
-        ok = (height >= min_height) & (objects.occluded <= max_occlusion) & (objects.truncated <= max_truncation)
+def difficulty_levels(height, occluded, truncated) -> np.ndarray:
+    """int64 [K]: the easiest difficulty (0 easy, 1 moderate, 2 hard) whose rules an object with
+    2D box ``height`` [K] px, ``occluded`` [K] and ``truncated`` [K] meets, -1 for none. The rules
+    loosen with the level, so an object counts at difficulty d exactly when 0 <= level <= d."""
+    height, occluded, truncated = (np.asarray(v, np.float64).reshape(-1) for v in (height, occluded, truncated))
+    level = np.full(len(height), -1, dtype=np.int64)
+    for index in reversed(range(len(MIN_HEIGHT))):  # hardest first, easier levels overwrite
+        ok = (height > MIN_HEIGHT[index]) & (occluded <= MAX_OCCLUSION[index]) & (truncated <= MAX_TRUNCATION[index])
         level[ok] = index
+    return level
+
+
+def difficulty(objects: KittiObjects) -> np.ndarray:
+    """int64 [K]: `difficulty_levels` of a label's objects; -1 also for DontCare."""
+    level = difficulty_levels(objects.bbox2d[:, 3] - objects.bbox2d[:, 1], objects.occluded, objects.truncated)
     level[np.array([t == "DontCare" for t in objects.types], dtype=bool)] = -1
     return level
 

@@ -2,11 +2,16 @@
 
 Follows the official devkit (``evaluate_object.cpp``; same rules as its widely used Python port):
 
-- Difficulties easy/moderate/hard: ground truth with 2D height <= 40/25/25 px, occlusion > 0/1/2
-  or truncation > 0.15/0.3/0.5 is ignored (neither TP nor FN). Detections with 2D height < the
-  minimum are ignored (a match to them is neither TP nor FP).
+- Difficulties easy/moderate/hard (`eon.data.kitti.difficulty_levels`, the one rule the dataset
+  shares): ground truth with 2D height <= 40/25/25 px, occlusion > 0/1/2 or truncation >
+  0.15/0.3/0.5 is ignored (neither TP nor FN). Detections with 2D height < the minimum are
+  ignored (a match to them is neither TP nor FP).
 - Ground truth of the neighbouring class (Van for Car, Person_sitting for Pedestrian) is ignored;
   other classes are not considered at all (a detection on them is a false positive).
+- Overlaps: 2D IoU of the image boxes; BEV and 3D IoU of the CAMERA-frame boxes (label_2's
+  location, h w l, rotation_y; BEV in the camera x-z plane, height along camera y), as the devkit
+  reads them from the label files. The lidar frame is tilted from the camera's by the calibration
+  (~0.015 rad in KITTI), so overlaps computed on lidar boxes differ (up to ~0.01 IoU).
 - Matching, per frame, ground truth in order: among the unassigned detections of the class with
   overlap STRICTLY above the class threshold (0.7 Car, 0.5 Pedestrian/Cyclist), a ground truth
   takes the one of highest overlap (the first ignored one if no valid one overlaps).
@@ -15,17 +20,22 @@ Follows the official devkit (``evaluate_object.cpp``; same rules as its widely u
   monotone from the right; AP|R11 averages the 11 positions 0, 4, ..., 40, AP|R40 the 40
   positions 1..40. As in the devkit, fewer than 41 true positives leave the remaining positions
   at 0, so small evaluation sets cannot reach 100.
-- DontCare: an unmatched detection whose 2D box lies more than half (intersection over the
-  detection's area > 0.5) inside a DontCare box is not a false positive. This is the C++ devkit's
-  rule, applied to every metric (the Python port applies it to the 2D metric only).
+- DontCare, 2D metric only: an unmatched detection whose image box lies inside a DontCare box by
+  more than the class threshold (intersection over the detection's area > 0.7 Car, > 0.5
+  Pedestrian/Cyclist) is not a false positive. In BEV and 3D the devkit compares the detection
+  with DontCare's placeholder box (located at -1000 m), an overlap that is always 0: no effect.
 - AOS uses the 2D matching (as the devkit): sum over TP of (1 + cos(alpha_gt - alpha_det)) / 2,
-  divided by TP + FP.
+  divided by TP + FP. When any detection has alpha = -10 (KITTI's "unknown"), AOS is not
+  evaluated at all (the devkit's rule) and its entries are None.
 
-Frames are dicts. Ground truth: ``name`` [K] str (KITTI types, DontCare included), ``bbox`` [K,4]
-image box (x1, y1, x2, y2) px, ``truncated`` [K], ``occluded`` [K], ``alpha`` [K], ``boxes``
-[K,7] in our lidar box format (DontCare rows may hold anything). Detections: ``name`` [D],
-``bbox`` [D,4], ``score`` [D], ``boxes`` [D,7], ``alpha`` [D]. Results are in percent, ``None``
-where a class has no valid ground truth at a difficulty.
+Frames are dicts of label_2 fields. Ground truth: ``name`` [K] str (KITTI types, DontCare
+included), ``bbox`` [K,4] image box (x1, y1, x2, y2) px, ``truncated`` [K], ``occluded`` [K],
+``alpha`` [K], ``location`` [K,3] bottom-face centre in the rectified camera frame (m),
+``dimensions`` [K,3] (h, w, l) m, ``rotation_y`` [K] (DontCare rows may hold anything in the last
+three). Detections: ``name`` [D], ``bbox`` [D,4], ``score`` [D], ``alpha`` [D], ``location``,
+``dimensions``, ``rotation_y``. Other keys are ignored. Results are in percent; an entry is
+None where the class has no valid ground truth at that difficulty (``num_gt`` [difficulty] = 0)
+or, for AOS only, where AOS was not evaluated (alpha = -10).
 """
 
 from __future__ import annotations
@@ -36,18 +46,16 @@ from typing import Mapping, Sequence
 import numpy as np
 import torch
 
+from eon.data.kitti import DIFFICULTY_NAMES as DIFFICULTIES
+from eon.data.kitti import MIN_HEIGHT, difficulty_levels
 from eon.geometry.boxes import validate_boxes
 
 KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist")
 MIN_OVERLAP = {"Car": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5}
 NEIGHBOUR_CLASS = {"Car": "Van", "Pedestrian": "Person_sitting"}
-DIFFICULTIES = ("easy", "moderate", "hard")
-MIN_HEIGHT = (40.0, 25.0, 25.0)
-MAX_OCCLUSION = (0, 1, 2)
-MAX_TRUNCATION = (0.15, 0.3, 0.5)
 METRICS = ("bbox", "bev", "3d")
 NUM_SAMPLE_POINTS = 41
-DONTCARE_MIN_IOA = 0.5
+UNKNOWN_ALPHA = -10.0
 
 
 def get_thresholds(scores: np.ndarray, num_gt: int, num_sample_points: int = NUM_SAMPLE_POINTS) -> np.ndarray:
@@ -95,8 +103,9 @@ def _read_frame(frame: Mapping, is_gt: bool, where: str) -> dict:
     if "name" not in frame:
         raise ValueError(f"{where}: missing key 'name'")
     names = [str(n) for n in frame["name"]]
-    out = {"name": names, "bbox": _array(frame, "bbox", (4,), where), "alpha": _array(frame, "alpha", (), where)}
-    out["boxes"] = _array(frame, "boxes", (7,), where)
+    out = {"name": names, "bbox": _array(frame, "bbox", (4,), where), "alpha": _array(frame, "alpha", (), where),
+           "location": _array(frame, "location", (3,), where), "dimensions": _array(frame, "dimensions", (3,), where),
+           "rotation_y": _array(frame, "rotation_y", (), where)}
     fields = ("truncated", "occluded") if is_gt else ("score",)
     for key in fields:
         out[key] = _array(frame, key, (), where)
@@ -107,9 +116,21 @@ def _read_frame(frame: Mapping, is_gt: bool, where: str) -> dict:
     for key in ("bbox", "alpha", *fields):
         if not np.isfinite(out[key]).all():
             raise ValueError(f"{where}: {key!r} contains NaN or inf")
-    validate_boxes(torch.from_numpy(out["boxes"][care]), f"{where} boxes")
+    out["boxes"] = camera_boxes_in_scene_format(out["location"], out["dimensions"], out["rotation_y"])
+    validate_boxes(torch.from_numpy(out["boxes"][care]), f"{where} camera boxes (location, dimensions, rotation_y)")
     out["care"] = care
     return out
+
+
+def camera_boxes_in_scene_format(location, dimensions_hwl, rotation_y) -> np.ndarray:
+    """label_2 camera boxes (bottom centre [K,3], h w l [K,3], rotation_y [K]) -> [K,7] boxes in our
+    format in the right-handed frame (camera x, camera z, -camera y): there a box's BEV is its
+    camera x-z footprint and its height runs along camera y, the devkit's overlaps, computed by
+    our rotated-box IoU. The length axis (cos ry, 0, -sin ry) has yaw -ry in that frame."""
+    location = np.asarray(location, np.float64).reshape(-1, 3)
+    h, w, l = np.asarray(dimensions_hwl, np.float64).reshape(-1, 3).T
+    centre = np.stack([location[:, 0], location[:, 2], h / 2 - location[:, 1]], axis=1)
+    return np.concatenate([centre, np.stack([l, w, h, -np.asarray(rotation_y, np.float64).reshape(-1)], axis=1)], axis=1)
 
 
 class KittiEvaluator:
@@ -138,17 +159,24 @@ class KittiEvaluator:
             self._frames.append((_read_frame(gt, True, f"{where} ground truth"), _read_frame(det, False, f"{where} detections")))
 
     def compute(self) -> dict:
-        """{class: {"bbox"|"bev"|"3d"|"aos": {"AP11"|"AP40": {"easy"|"moderate"|"hard": percent | None}}}}."""
+        """{class: {"bbox"|"bev"|"3d"|"aos": {"AP11"|"AP40": {"easy"|"moderate"|"hard": percent | None}},
+        "num_gt": {difficulty: number of valid ground-truth objects}}}."""
         overlaps = [_frame_overlaps(gt, det) for gt, det in self._frames]
-        dc_hits = [_dontcare_hits(gt, det) for gt, det in self._frames]
+        with_aos = not any((det["alpha"] == UNKNOWN_ALPHA).any() for _, det in self._frames)
         results = {}
         for cls in self.classes:
             results[cls] = {m: {"AP11": {}, "AP40": {}} for m in (*METRICS, "aos")}
+            results[cls]["num_gt"] = {}
+            dc_hits = [_dontcare_hits(gt, det, MIN_OVERLAP[cls]) for gt, det in self._frames]
+            no_hits = [np.zeros_like(hits) for hits in dc_hits]
             for d, difficulty in enumerate(DIFFICULTIES):
                 cleaned = [(_clean_gt(gt, cls, d), _clean_det(det, cls, d)) for gt, det in self._frames]
+                results[cls]["num_gt"][difficulty] = sum(int((ig_gt == 0).sum()) for ig_gt, _ in cleaned)
                 for m in METRICS:
                     metric_overlaps = [o[m] for o in overlaps]
-                    precision, aos = _precision_curve(self._frames, cleaned, metric_overlaps, dc_hits, MIN_OVERLAP[cls], m == "bbox")
+                    precision, aos = _precision_curve(self._frames, cleaned, metric_overlaps,
+                                                      dc_hits if m == "bbox" else no_hits, MIN_OVERLAP[cls],
+                                                      m == "bbox" and with_aos)
                     for name, curve in [(m, precision)] + ([("aos", aos)] if m == "bbox" else []):
                         results[cls][name]["AP11"][difficulty] = _average(curve, range(0, NUM_SAMPLE_POINTS, 4))
                         results[cls][name]["AP40"][difficulty] = _average(curve, range(1, NUM_SAMPLE_POINTS))
@@ -181,21 +209,22 @@ def _frame_overlaps(gt: dict, det: dict) -> dict:
     return out
 
 
-def _dontcare_hits(gt: dict, det: dict) -> np.ndarray:
-    """bool [D]: detection's 2D box lies more than half inside some DontCare box."""
+def _dontcare_hits(gt: dict, det: dict, min_overlap: float) -> np.ndarray:
+    """bool [D]: the detection's image box lies inside some DontCare box by more than ``min_overlap``
+    (intersection over the detection's area)."""
     dc = gt["bbox"][~gt["care"]]
     if len(dc) == 0 or len(det["name"]) == 0:
         return np.zeros(len(det["name"]), dtype=bool)
-    return (image_box_overlap(det["bbox"], dc, over_first_area=True) > DONTCARE_MIN_IOA).any(axis=1)
+    return (image_box_overlap(det["bbox"], dc, over_first_area=True) > min_overlap).any(axis=1)
 
 
 def _clean_gt(gt: dict, cls: str, d: int) -> np.ndarray:
     """int [K]: 0 valid, 1 ignored (neighbour class or outside the difficulty), -1 not considered."""
     name = np.array([n.lower() for n in gt["name"]])
-    height = gt["bbox"][:, 3] - gt["bbox"][:, 1]
     same = name == cls.lower()
     neighbour = name == NEIGHBOUR_CLASS.get(cls, "").lower()
-    outside = (gt["occluded"] > MAX_OCCLUSION[d]) | (gt["truncated"] > MAX_TRUNCATION[d]) | (height <= MIN_HEIGHT[d])
+    level = difficulty_levels(gt["bbox"][:, 3] - gt["bbox"][:, 1], gt["occluded"], gt["truncated"])
+    outside = (level < 0) | (level > d)
     return np.where(same & ~outside, 0, np.where(neighbour | same, 1, -1))
 
 
@@ -269,23 +298,29 @@ def _statistics(ov, ig_gt, ig_det, scores, gt_alpha, det_alpha, dc_hit, threshol
 def format_kitti_table(
     results_by_method: Mapping[str, Mapping], metric: str = "3d", ap: str = "AP11", classes: Sequence[str] = KITTI_CLASSES
 ) -> str:
-    """The paper's Table 3 layout: rows = methods, columns = class x (Easy, Moderate, Hard), in percent."""
+    """The paper's Table 3 layout: rows = methods, columns = class x (Easy, Moderate, Hard), in percent.
+    A cell without a number says why: "no gt" (no valid ground truth of the class at that
+    difficulty) or "n/a" (AOS not evaluated: some detection has alpha = -10); a footnote explains."""
     top = ["Method"] + [f"{c} (IoU={MIN_OVERLAP[c]:g})" for c in classes]
     sub = [""] + ["Easy", "Moderate", "Hard"] * len(classes)
-    rows = []
+    rows, notes = [], []
     for method, r in results_by_method.items():
         cells = [method]
         for c in classes:
             for d in DIFFICULTIES:
                 v = r[c][metric][ap][d]
-                cells.append("-" if v is None else f"{v:.2f}")
+                cells.append(f"{v:.2f}" if v is not None else "no gt" if r[c]["num_gt"][d] == 0 else "n/a")
         rows.append(cells)
+    if any("no gt" in r for r in rows):
+        notes.append("no gt: the class has no valid ground truth at that difficulty (AP undefined).")
+    if any("n/a" in r for r in rows):
+        notes.append("n/a: AOS not evaluated, some detection has alpha = -10 (unknown), as in the devkit.")
     widths = [max(len(r[i]) for r in [sub, *rows]) for i in range(len(sub))]
     group = [sum(widths[1 + 3 * k : 4 + 3 * k]) + 4 for k in range(len(classes))]
     group = [max(g, len(t)) for g, t in zip(group, top[1:])]
     lines = [f"{metric} {ap}".ljust(widths[0]) + "  " + "  ".join(t.center(g) for t, g in zip(top[1:], group))]
     fmt = lambda cells: "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))  # noqa: E731
-    lines += [fmt(sub), "-" * len(fmt(sub))] + [fmt(r) for r in rows]
+    lines += [fmt(sub), "-" * len(fmt(sub))] + [fmt(r) for r in rows] + notes
     return "\n".join(lines)
 
 
@@ -298,28 +333,28 @@ def gt_frame_from_annotations(annotations) -> dict:
         "truncated": objects.truncated,
         "occluded": objects.occluded,
         "alpha": objects.alpha,
+        "location": objects.location,
+        "dimensions": objects.dims_hwl,
+        "rotation_y": objects.rotation_y,
         "boxes": annotations.lidar_boxes,
     }
 
 
-def write_label_2(path: str | os.PathLike, detections: Mapping, calib) -> None:
+def write_label_2(path: str | os.PathLike, detections: Mapping) -> None:
     """Write one frame's detections as a KITTI label_2 results file (server/devkit format).
 
-    detections: ``name`` [D], ``bbox`` [D,4], ``score`` [D], ``boxes`` [D,7] lidar boxes, ``alpha`` [D];
-    calib: the frame's `eon.data.kitti.KittiCalib`. Boxes go to the camera frame (bottom centre,
-    h w l, rotation_y) with `eon.data.kitti.lidar_to_camera_boxes`; truncation/occlusion are -1.
+    detections: a detection frame (module doc: ``name``, ``bbox``, ``score``, ``alpha`` and the
+    camera box ``location``, ``dimensions`` h w l, ``rotation_y``), e.g.
+    `eon.pipeline.kitti_detection_frame`'s; truncation/occlusion are written as -1.
     """
-    from eon.data.kitti import lidar_to_camera_boxes
-
     det = _read_frame(detections, False, f"detections for {path}")
-    location, dims_hwl, rotation_y = lidar_to_camera_boxes(det["boxes"], calib)
     lines = []
     for k, name in enumerate(det["name"]):
         x1, y1, x2, y2 = det["bbox"][k]
-        (h, w, l), (x, y, z) = dims_hwl[k], location[k]
+        (h, w, l), (x, y, z) = det["dimensions"][k], det["location"][k]
         lines.append(
             f"{name} -1 -1 {det['alpha'][k]:.4f} {x1:.2f} {y1:.2f} {x2:.2f} {y2:.2f} "
-            f"{h:.4f} {w:.4f} {l:.4f} {x:.4f} {y:.4f} {z:.4f} {rotation_y[k]:.4f} {det['score'][k]:.6f}"
+            f"{h:.4f} {w:.4f} {l:.4f} {x:.4f} {y:.4f} {z:.4f} {det['rotation_y'][k]:.4f} {det['score'][k]:.6f}"
         )
     with open(path, "w") as f:
         f.write("".join(line + "\n" for line in lines))

@@ -187,8 +187,7 @@ def test_kitti_evaluator_runs_on_procedural_streets(data):
     from eon.eval.kitti import gt_frame_from_annotations, kitti_eval
 
     gts = [gt_frame_from_annotations(data.frame_annotations(i)) for i in range(2)]
-    dets = [{"name": g["name"], "bbox": g["bbox"], "score": np.linspace(0.9, 0.5, len(g["name"])), "boxes": g["boxes"],
-             "alpha": g["alpha"]} for g in gts]
+    dets = [{**g, "score": np.linspace(0.9, 0.5, len(g["name"]))} for g in gts]
     result = kitti_eval(gts, dets)
     levels = np.concatenate([data.frame_annotations(i).difficulty for i in range(2)])
     names = sum((g["name"] for g in gts), [])

@@ -18,29 +18,32 @@ from eon.eval.kitti import (
     kitti_eval,
     write_label_2,
 )
-from eon.geometry.iou import box_iou_3d, box_iou_bev
 
 SIZES = {"Car": (4.0, 1.8, 1.5), "Van": (5.0, 2.0, 2.0), "Truck": (8.0, 2.5, 3.0), "Pedestrian": (0.8, 0.6, 1.7),
          "Person_sitting": (0.8, 0.6, 1.2), "Cyclist": (1.8, 0.6, 1.7), "Misc": (1.0, 1.0, 1.0)}
 
 
 def obj(name, slot, height_px=60.0, occluded=0, truncated=0.0, alpha=0.3):
-    """One object in its own slot: lidar box at x = 10 * slot, image box at u = 60 * slot."""
-    dx, dy, dz = SIZES.get(name, (1.0, 1.0, 1.0))
+    """One object in its own slot: camera box at x = 10 * slot (20 m ahead), image box at u = 60 * slot.
+    ``location`` is the bottom centre (camera y down), ``dimensions`` h w l, as in label_2."""
+    length, width, height = SIZES.get(name, (1.0, 1.0, 1.0))
     return {"name": name, "bbox": [60.0 * slot, 100.0, 60.0 * slot + 50.0, 100.0 + height_px], "truncated": truncated,
-            "occluded": occluded, "alpha": alpha, "boxes": [10.0 * slot, 0.0, 0.0, dx, dy, dz, 0.1 * slot]}
+            "occluded": occluded, "alpha": alpha, "location": [10.0 * slot, 1.6, 20.0],
+            "dimensions": [height, width, length], "rotation_y": 0.1 * slot}
+
+
+WIDTH = {"bbox": 4, "location": 3, "dimensions": 3}
 
 
 def gt_frame(objects):
-    column = lambda key, width: np.array([o[key] for o in objects], dtype=np.float64).reshape(len(objects), width)  # noqa: E731
-    return {"name": [o["name"] for o in objects], "bbox": column("bbox", 4), "boxes": column("boxes", 7),
-            **{k: column(k, 1)[:, 0] for k in ("truncated", "occluded", "alpha")}}
+    column = lambda key: np.array([o[key] for o in objects], dtype=np.float64).reshape(len(objects), *([WIDTH[key]] if key in WIDTH else []))  # noqa: E731
+    keys = ("bbox", "location", "dimensions", "truncated", "occluded", "alpha", "rotation_y")
+    return {"name": [o["name"] for o in objects]} | {k: column(k) for k in keys}
 
 
 def det_frame(objects, scores):
-    return {"name": [o["name"] for o in objects], "bbox": np.array([o["bbox"] for o in objects]).reshape(-1, 4),
-            "score": np.array(scores, dtype=np.float64), "boxes": np.array([o["boxes"] for o in objects]).reshape(-1, 7),
-            "alpha": np.array([o["alpha"] for o in objects], dtype=np.float64)}
+    out = {k: v for k, v in gt_frame(objects).items() if k not in ("truncated", "occluded")}
+    return out | {"score": np.array(scores, dtype=np.float64)}
 
 
 def many_objects(name, num_frames=5, per_frame=12):
@@ -126,14 +129,135 @@ def test_car_detection_on_a_van_is_neither_tp_nor_fp(gt_name, ignored):
         assert (value == pytest.approx(100.0)) if ignored else (value < 99.0), (metric, value)
 
 
-@pytest.mark.parametrize("inside", [True, False])
-def test_detection_inside_dontcare_is_not_a_false_positive(inside):
-    frames = many_objects("Car")
-    fake = obj("Car", 30)
-    dontcare = dict(obj("DontCare", 30 if inside else 40), boxes=[-1.0, -1.0, -1.0, -1.0, -1.0, -1.0, -10.0])
+DONTCARE_PLACEHOLDER = {"location": [-1000.0, -1000.0, -1000.0], "dimensions": [-1.0, -1.0, -1.0], "rotation_y": -10.0}
+
+
+def partly_inside_dontcare(fraction):
+    """A DontCare region and a detection of the same height whose image box lies ``fraction`` inside it."""
+    dontcare = dict(obj("DontCare", 30), **DONTCARE_PLACEHOLDER)
+    x1 = dontcare["bbox"][0] + (1.0 - fraction) * 50.0
+    return dontcare, [x1, 100.0, x1 + 50.0, 160.0]
+
+
+@pytest.mark.parametrize("cls,fraction,ignored", [("Car", 0.75, True), ("Car", 0.65, False),
+                                                  ("Pedestrian", 0.55, True), ("Pedestrian", 0.45, False)])
+def test_dontcare_ignores_a_false_positive_above_the_class_threshold_in_2d_only(cls, fraction, ignored):
+    """The devkit: an unmatched detection inside a DontCare region by more than the class's overlap
+    threshold (intersection over the detection's area; 0.7 Car, 0.5 Pedestrian) is no false
+    positive in the 2D metric; in BEV/3D it stays a false positive (DontCare's placeholder box)."""
+    frames = many_objects(cls)
+    dontcare, bbox = partly_inside_dontcare(fraction)
+    fake = dict(obj(cls, 31), bbox=bbox)  # no ground truth in 3D there
     r = kitti_eval(*perfect(frames, extra_gt=[(0, dontcare)], extra_det=[(0, fake, 0.99)]))
-    value = r["Car"]["3d"]["AP40"]["moderate"]
-    assert (value == pytest.approx(100.0)) if inside else (value < 99.0)
+    value = r[cls]["bbox"]["AP40"]["moderate"]
+    assert (value == pytest.approx(100.0)) if ignored else (value < 99.0)
+    for metric in ("bev", "3d"):
+        assert r[cls][metric]["AP40"]["moderate"] < 99.0, metric
+
+
+def hand_made_frames():
+    """Two frames whose devkit numbers are derived by hand in `test_reproduces_hand_derived_devkit_numbers`.
+
+    Cars 4 m long (h 1.5, w 1.8), rotation_y 0 (length along camera x), 20 m ahead:
+    A: easy (60 px); detection shifted 0.69 m along its length, 3D/BEV IoU (4 - 0.69) / (4 + 0.69)
+       = 0.70576 > 0.7; its alpha off by pi/2 (orientation similarity 0.5); score 0.9.
+    B: exactly 40 px high, so not easy (the devkit's height rule is strict) but moderate;
+       detected exactly, score 0.8.
+    C: easy; detection shifted 0.72 m, IoU 3.28 / 4.72 = 0.69492 < 0.7 (2D box exact); score 0.7.
+    D (frame 1): a DontCare region; a Car detection whose image box lies 0.75 inside it (over its
+       own area), far from every ground truth in 3D; score 0.85.
+    """
+    a, b, c = obj("Car", 0), obj("Car", 1, height_px=40.0), obj("Car", 2)
+    for o in (a, b, c):
+        o["rotation_y"] = 0.0
+    det_a = dict(a, location=[a["location"][0] + 0.69, 1.6, 20.0], alpha=a["alpha"] + math.pi / 2)
+    det_c = dict(c, location=[c["location"][0] + 0.72, 1.6, 20.0])
+    dontcare, bbox = partly_inside_dontcare(0.75)
+    fake = dict(obj("Car", 31), bbox=bbox)
+    gts = [gt_frame([a, b, c]), gt_frame([dontcare])]
+    dets = [det_frame([det_a, b, det_c], [0.9, 0.8, 0.7]), det_frame([fake], [0.85])]
+    return gts, dets
+
+
+def test_reproduces_hand_derived_devkit_numbers():
+    """Car, derived with the devkit's rules (clean_data, compute_statistics, get_thresholds, R11/R40):
+
+    3D moderate: valid gt A, B, C (3). First pass TPs: A (0.9), B (0.8); C's only detection is
+    under 0.7. Thresholds from [0.9, 0.8] with 3 gt: both kept. At 0.9: TP 1 FP 0 -> 1; at 0.8:
+    TP 2, FP 1 (D: DontCare does not count in 3D) -> 2/3. AP11 = 1/11 = 9.0909 %,
+    AP40 = (2/3)/40 = 1.6667 %. 3D easy: valid A, C (B is ignored: at 0.8 it is matched by an
+    ignored gt, neither TP nor FP); thresholds [0.9]; AP11 = 1/11, AP40 = 0.
+    2D moderate: every image box exact: TPs 0.9, 0.8, 0.7 -> 3 thresholds; D lies 0.75 > 0.7 inside
+    the DontCare box, so no FP: precision 1, 1, 1 -> AP11 = 1/11, AP40 = 2/40 = 5 %.
+    AOS moderate: similarities 0.5, 1, 1 -> 0.5/1, 1.5/2, 2.5/3 at the thresholds, monotone from the
+    right 5/6 everywhere -> AP11 = (5/6)/11 = 7.5758 %, AP40 = 2 (5/6)/40 = 4.1667 %.
+    """
+    r = kitti_eval(*hand_made_frames())["Car"]
+    assert r["3d"]["AP11"]["moderate"] == pytest.approx(100 / 11)
+    assert r["3d"]["AP40"]["moderate"] == pytest.approx(100 * (2 / 3) / 40)
+    assert r["bev"]["AP40"]["moderate"] == pytest.approx(100 * (2 / 3) / 40)
+    assert r["3d"]["AP11"]["easy"] == pytest.approx(100 / 11) and r["3d"]["AP40"]["easy"] == 0.0
+    assert r["bbox"]["AP11"]["moderate"] == pytest.approx(100 / 11)
+    assert r["bbox"]["AP40"]["moderate"] == pytest.approx(5.0)
+    assert r["aos"]["AP11"]["moderate"] == pytest.approx(100 * (5 / 6) / 11)
+    assert r["aos"]["AP40"]["moderate"] == pytest.approx(100 * 2 * (5 / 6) / 40)
+    assert r["num_gt"] == {"easy": 2, "moderate": 3, "hard": 3}
+
+
+def test_unknown_alpha_skips_aos_as_the_devkit_does():
+    gts, dets = hand_made_frames()
+    dets[1] = dict(dets[1], alpha=np.array([-10.0]))
+    r = kitti_eval(gts, dets)
+    assert all(v is None for ap in ("AP11", "AP40") for v in r["Car"]["aos"][ap].values())
+    assert r["Car"]["3d"] == kitti_eval(*hand_made_frames())["Car"]["3d"]  # only AOS changes
+    table = format_kitti_table({"m": r}, metric="aos", ap="AP40").splitlines()
+    assert table[3].split()[1:4] == ["n/a"] * 3
+    assert any(line.startswith("n/a: AOS not evaluated") for line in table)
+
+
+def test_overlaps_are_computed_in_the_camera_frame_with_a_tilted_calibration():
+    """A detection that reaches the pipeline as a lidar box (as every model's does) is scored on its
+    camera box, as the devkit scores the label_2 file we write. Under a calibration tilted by
+    0.05 rad the same pair of boxes has camera-frame 3D IoU above 0.7 and lidar-frame IoU below."""
+    from eon.data.kitti import KittiCalib, camera_to_lidar_boxes
+    from eon.geometry.iou import box_iou_3d
+    from eon.pipeline import kitti_detection_frame
+
+    tilt = 0.05  # rad, about the camera x axis
+    r0 = np.array([[1, 0, 0], [0, math.cos(tilt), -math.sin(tilt)], [0, math.sin(tilt), math.cos(tilt)]])
+    velo_to_cam = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, -0.08], [1.0, 0.0, 0.0, -0.27]])
+    p2 = np.array([[700.0, 0.0, 600.0, 45.0], [0.0, 700.0, 180.0, 0.0], [0.0, 0.0, 1.0, 0.005]])
+    calib = KittiCalib(P2=p2, R0_rect=r0, Tr_velo_to_cam=velo_to_cam)
+    gt = dict(obj("Car", 0), location=[2.0, 1.6, 15.0], rotation_y=math.pi / 2)  # length along camera z
+    det_camera = dict(gt, location=[2.0, 1.6, 15.68])  # 0.68 m further: IoU 3.32/4.68 = 0.7094
+    lidar = camera_to_lidar_boxes(np.array([det_camera["location"]]), np.array([det_camera["dimensions"]]),
+                                  np.array([det_camera["rotation_y"]]), calib)
+    det = kitti_detection_frame(lidar, [0.9], [0], ["Car"], calib)
+    np.testing.assert_allclose(det["location"][0], det_camera["location"], atol=1e-9)
+    det["bbox"] = np.array([gt["bbox"]])
+    gt_lidar = camera_to_lidar_boxes(np.array([gt["location"]]), np.array([gt["dimensions"]]), np.array([gt["rotation_y"]]), calib)
+    lidar_iou = box_iou_3d(torch.tensor(lidar), torch.tensor(gt_lidar)).item()
+    assert lidar_iou < 0.7  # what a lidar-frame evaluation would have said: a miss
+    r = kitti_eval([gt_frame([gt])], [det], classes=["Car"])
+    assert r["Car"]["3d"]["AP11"]["easy"] == pytest.approx(100 / 11)  # the devkit: a hit
+
+
+def test_dataset_difficulty_and_evaluator_share_one_rule():
+    """`eon.data.kitti.difficulty` and the evaluator agree at the boundaries (40/25 px, occlusion,
+    truncation): a gt is valid at difficulty d exactly when 0 <= level <= d."""
+    from eon.data.kitti import KittiObjects, difficulty
+
+    heights = [25.0, 25.01, 40.0, 40.01, 60.0, 60.0, 60.0, 60.0]
+    occluded = [0, 0, 0, 0, 1, 2, 0, 0]
+    truncated = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.15, 0.3000001]
+    objects = KittiObjects(types=["Car"] * 8, truncated=np.array(truncated), occluded=np.array(occluded),
+                           alpha=np.zeros(8), bbox2d=np.array([[0, 100, 50, 100 + h] for h in heights]),
+                           dims_hwl=np.tile([1.5, 1.8, 4.0], (8, 1)), location=np.zeros((8, 3)), rotation_y=np.zeros(8))
+    levels = difficulty(objects)
+    assert levels.tolist() == [-1, 1, 1, 0, 1, 2, 0, 2]
+    frames = [obj("Car", k, height_px=h, occluded=o, truncated=t) for k, (h, o, t) in enumerate(zip(heights, occluded, truncated))]
+    r = kitti_eval(*perfect([frames]))
+    assert [r["Car"]["num_gt"][d] for d in DIFFICULTIES] == [int(((levels >= 0) & (levels <= d)).sum()) for d in range(3)]
 
 
 def test_bad_input_raises_clear_errors():
@@ -144,8 +268,10 @@ def test_bad_input_raises_clear_errors():
         kitti_eval(gts, [dict(dets[0], score=np.array([0.1, 0.2]))])
     with pytest.raises(ValueError, match="'bbox' contains NaN"):
         kitti_eval(gts, [dict(dets[0], bbox=np.full((1, 4), np.nan))])
-    with pytest.raises(ValueError, match="frame 0 detections boxes: box 0 has a size <= 0"):
-        kitti_eval(gts, [dict(dets[0], boxes=np.zeros((1, 7)))])
+    with pytest.raises(ValueError, match=r"frame 0 detections camera boxes \(location, dimensions, rotation_y\): box 0 has a size <= 0"):
+        kitti_eval(gts, [dict(dets[0], dimensions=np.zeros((1, 3)))])
+    with pytest.raises(ValueError, match="frame 0 ground truth: missing key 'location'"):
+        kitti_eval([{k: v for k, v in gts[0].items() if k != "location"}], dets)
     with pytest.raises(ValueError, match="unknown KITTI classes"):
         KittiEvaluator(["Tram"])
     with pytest.raises(ValueError, match="1 ground-truth frames but 2"):
@@ -157,7 +283,9 @@ def test_table_layout():
     table = format_kitti_table({"PointRCNN": r, "EON-PointRCNN": r}, metric="3d", ap="AP11").splitlines()
     assert "Car (IoU=0.7)" in table[0] and "Pedestrian (IoU=0.5)" in table[0]
     assert table[1].split() == ["Easy", "Moderate", "Hard"] * 3
-    assert table[3].split()[:4] == ["PointRCNN", "100.00", "100.00", "100.00"] and table[3].split()[4] == "-"
+    assert table[3].split()[:4] == ["PointRCNN", "100.00", "100.00", "100.00"]
+    assert table[3].split()[4:6] == ["no", "gt"]  # Pedestrian has no ground truth: said, not a dash
+    assert any(line.startswith("no gt: the class has no valid ground truth") for line in table)
     assert table[4].split()[0] == "EON-PointRCNN"
 
 
@@ -173,8 +301,8 @@ def test_write_label_2_round_trip_on_real_frame(tmp_path):
     gt = gt_frame_from_annotations(data.frame_annotations(index))
     care = [i for i, n in enumerate(gt["name"]) if n != "DontCare"]
     det = {"name": [gt["name"][i] for i in care], "bbox": gt["bbox"][care], "score": np.linspace(0.9, 0.5, len(care)),
-           "boxes": gt["boxes"][care], "alpha": gt["alpha"][care]}
-    write_label_2(tmp_path / "000134.txt", det, data.calib(index))
+           "alpha": gt["alpha"][care], **{k: gt[k][care] for k in ("location", "dimensions", "rotation_y")}}
+    write_label_2(tmp_path / "000134.txt", det)
     back, original = read_label(tmp_path / "000134.txt"), read_label(REAL / "training" / "label_2" / "000134.txt")
     assert back.types == det["name"]
     np.testing.assert_allclose(back.location, original.location[care], atol=1e-3)
@@ -198,7 +326,7 @@ def test_write_label_2_round_trip_on_real_frame(tmp_path):
 # ---------------------------------------------------------------- loop-by-loop reference
 
 
-def ref_eval(gts, dets, overlaps, cls, d, min_overlap):
+def ref_eval(gts, dets, overlaps, cls, d, min_overlap, metric):
     """The devkit, transcribed with scalar loops: returns (precision [41], aos [41]) or None.
 
     overlaps[f][j][i]: overlap of detection j with gt i in frame f for the metric evaluated."""
@@ -223,7 +351,7 @@ def ref_eval(gts, dets, overlaps, cls, d, min_overlap):
         return None
     scores = []
     for f in frames:
-        scores += ref_statistics(*f, min_overlap, None)[4]
+        scores += ref_statistics(*f, min_overlap, None, metric)[4]
     scores.sort(reverse=True)
     thresholds, target = [], 0.0
     for i, s in enumerate(scores):
@@ -237,13 +365,46 @@ def ref_eval(gts, dets, overlaps, cls, d, min_overlap):
     for t, thr in enumerate(thresholds):
         tp = fp = sim = 0.0
         for f in frames:
-            a, b, c, _, _ = ref_statistics(*f, min_overlap, thr)
+            a, b, c, _, _ = ref_statistics(*f, min_overlap, thr, metric)
             tp, fp, sim = tp + a, fp + b, sim + c
         precision[t] = tp / (tp + fp) if tp + fp else 0.0
         aos[t] = sim / (tp + fp) if tp + fp else 0.0
     for t in range(41):
         precision[t], aos[t] = max(precision[t:]), max(aos[t:])
     return precision, aos
+
+
+def ref_footprint(location, dimensions, ry):
+    """The devkit's BEV corners of a camera box: R_y(ry) applied to (+-l/2, +-w/2) in the x-z plane."""
+    (_, w, l), (x, _, z) = dimensions, location
+    corners = [(l / 2, w / 2), (-l / 2, w / 2), (-l / 2, -w / 2), (l / 2, -w / 2)]
+    return [(x + math.cos(ry) * cx + math.sin(ry) * cz, z - math.sin(ry) * cx + math.cos(ry) * cz) for cx, cz in corners]
+
+
+def ref_clip_area(subject, clip):
+    """Area of convex polygon ``subject`` clipped by convex polygon ``clip`` (Sutherland-Hodgman, shoelace)."""
+    def side(p, a, b):
+        return (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0])
+
+    def signed_area(poly):
+        return sum(poly[m][0] * poly[(m + 1) % len(poly)][1] - poly[(m + 1) % len(poly)][0] * poly[m][1] for m in range(len(poly))) / 2
+
+    orientation = 1.0 if signed_area(clip) > 0 else -1.0  # inside = left of every edge of a counter-clockwise clip
+    out = subject
+    for k in range(len(clip)):
+        a, b = clip[k], clip[(k + 1) % len(clip)]
+        points, out = out, []
+        for m in range(len(points)):
+            p, q = points[m], points[(m + 1) % len(points)]
+            sp, sq = orientation * side(p, a, b), orientation * side(q, a, b)
+            if sp >= 0:
+                out.append(p)
+            if sp * sq < 0:
+                t = sp / (sp - sq)
+                out.append((p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])))
+        if not out:
+            return 0.0
+    return abs(signed_area(out))
 
 
 def ref_overlap(det, gt, j, i, metric):
@@ -256,11 +417,18 @@ def ref_overlap(det, gt, j, i, metric):
             return 0.0
         inter = iw * ih
         return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
-    fn = box_iou_bev if metric == "bev" else box_iou_3d
-    return fn(torch.tensor(det["boxes"][j][None]), torch.tensor(gt["boxes"][i][None])).item()
+    # camera frame, as the devkit: BEV in the x-z plane, height along y (boxes span [y - h, y])
+    (hd, wd, ld), (hg, wg, lg) = det["dimensions"][j], gt["dimensions"][i]
+    inter = ref_clip_area(ref_footprint(det["location"][j], det["dimensions"][j], det["rotation_y"][j]),
+                          ref_footprint(gt["location"][i], gt["dimensions"][i], gt["rotation_y"][i]))
+    if metric == "bev":
+        return inter / (ld * wd + lg * wg - inter)
+    yd, yg = det["location"][j][1], gt["location"][i][1]
+    inter *= max(0.0, min(yd, yg) - max(yd - hd, yg - hg))
+    return inter / (ld * wd * hd + lg * wg * hg - inter)
 
 
-def ref_statistics(gt, det, ig_gt, ig_det, dc, ov, min_overlap, thresh):
+def ref_statistics(gt, det, ig_gt, ig_det, dc, ov, min_overlap, thresh, metric):
     """thresh None: the first pass (highest score wins); else the counting pass at that threshold."""
     compute_fp = thresh is not None
     n_det = len(det["name"])
@@ -295,13 +463,13 @@ def ref_statistics(gt, det, ig_gt, ig_det, dc, ov, min_overlap, thresh):
         for j in range(n_det):
             if not (assigned[j] or ig_det[j] != 0 or below[j]):
                 fp += 1
-        for box in dc:
+        for box in dc if metric == "bbox" else []:  # BEV/3D: DontCare's placeholder box overlaps nothing
             for j in range(n_det):
                 if assigned[j] or ig_det[j] != 0 or below[j]:
                     continue
                 a = det["bbox"][j]
                 iw, ih = min(a[2], box[2]) - max(a[0], box[0]), min(a[3], box[3]) - max(a[1], box[1])
-                if iw > 0 and ih > 0 and iw * ih / ((a[2] - a[0]) * (a[3] - a[1])) > 0.5:
+                if iw > 0 and ih > 0 and iw * ih / ((a[2] - a[0]) * (a[3] - a[1])) > min_overlap:
                     assigned[j] = True
                     fp -= 1
     return tp, fp, sim, fn, tp_scores
@@ -317,12 +485,14 @@ def random_frames(seed, num_frames=8):
             o = obj(name, slot, height_px=rng.uniform(20, 70), occluded=rng.randint(0, 2), truncated=rng.uniform(0, 0.5), alpha=rng.uniform(-3, 3))
             objs.append(o)
             for _ in range(rng.randint(0, 2)):
-                box = [v + rng.gauss(0, 0.1) for v in o["boxes"]]
-                box[3:6] = [abs(v) + 0.1 for v in box[3:6]]
+                location = [v + rng.gauss(0, 0.1) for v in o["location"]]
+                dimensions = [abs(v + rng.gauss(0, 0.1)) + 0.1 for v in o["dimensions"]]
+                rotation_y = o["rotation_y"] + rng.gauss(0, 0.1)
                 classes = ["Car", "Pedestrian", "Cyclist"]
                 det_name = o["name"] if o["name"] in classes and rng.random() < 0.8 else rng.choice(classes)
                 bbox = [v + rng.gauss(0, 4) for v in o["bbox"]]
-                det_objs.append(dict(o, name=det_name, bbox=bbox, boxes=box, alpha=o["alpha"] + rng.gauss(0, 0.5)))
+                det_objs.append(dict(o, name=det_name, bbox=bbox, location=location, dimensions=dimensions,
+                                     rotation_y=rotation_y, alpha=o["alpha"] + rng.gauss(0, 0.5)))
                 scores.append(round(rng.random(), 2))
         gts.append(gt_frame(objs))
         dets.append(det_frame(det_objs, scores))
@@ -344,7 +514,7 @@ def test_agrees_with_loop_reference(seed):
     for cls, min_overlap in (("Car", 0.7), ("Pedestrian", 0.5), ("Cyclist", 0.5)):
         for d, difficulty in enumerate(DIFFICULTIES):
             for metric in ("bbox", "bev", "3d"):
-                ref = ref_eval(gts, dets, overlaps[metric], cls, d, min_overlap)
+                ref = ref_eval(gts, dets, overlaps[metric], cls, d, min_overlap, metric)
                 if ref is None:
                     assert r[cls][metric]["AP40"][difficulty] is None
                     continue
