@@ -7,6 +7,8 @@ not match the config) print one clear line and exit with status 2.
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
 from pathlib import Path
 
@@ -20,6 +22,67 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
     return value
+
+
+def nonnegative_int(text: str) -> int:
+    """argparse type: an integer >= 0 (a count of restarts or feature columns)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value}")
+    return value
+
+
+def nonnegative_float(text: str) -> float:
+    """argparse type: a finite number >= 0 (a tolerance)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def probability(text: str) -> float:
+    """argparse type: a number in [0, 1] (a score threshold)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= value <= 1.0:  # NaN fails too
+        raise argparse.ArgumentTypeError(f"must be a number in [0, 1], got {text}")
+    return value
+
+
+# Output flags of each command: files it writes, and folders it writes into. They are checked
+# before any work starts, so a bad path is one line at once, not a traceback after an hour.
+OUTPUT_FILES = {"eval": ("out",), "predict": ("out", "rrd", "ply"), "show": ("out",)}
+OUTPUT_DIRS = {"train": ("out",), "launch": ("out",), "demo": ("out",), "prepare": ("out",), "predict": ("label_2",)}
+
+
+def check_output_paths(args) -> None:
+    """ValueError naming the flag when an output cannot be written where asked: a file flag that
+    names a directory, a folder flag that names a file, a path under a file, or an existing
+    folder above it that is not writable."""
+    for kind, table in (("file", OUTPUT_FILES), ("directory", OUTPUT_DIRS)):
+        for name in table.get(args.command, ()):
+            value = getattr(args, name, None)
+            if value is None:
+                continue
+            flag, path = f"--{name.replace('_', '-')}", Path(value)
+            if kind == "file" and path.is_dir():
+                raise ValueError(f"{flag} {value} is a directory; give the name of a file to write")
+            if kind == "directory" and path.exists() and not path.is_dir():
+                raise ValueError(f"{flag} {value} is a file; give a directory (it is created if missing)")
+            existing = next((p for p in [path, *path.parents] if p.exists()), Path("."))
+            if existing != path and not existing.is_dir():
+                raise ValueError(f"{flag} {value}: {existing} is a file, not a directory")
+            target = path if path.exists() else existing
+            if not os.access(target if target.is_dir() else target.parent, os.W_OK):
+                raise ValueError(f"{flag} {value}: {target if target.is_dir() else target.parent} is not writable")
 
 
 def _refuse_overwriting_inputs(args, outputs: tuple[str, ...], inputs: tuple[str, ...]) -> None:
@@ -139,8 +202,6 @@ def cmd_launch(args) -> int:
     from eon.train.distributed import launch
 
     _experiment(args)  # a bad config or override is one line here, not one per rank
-    if args.nproc < 1:
-        raise ValueError(f"--nproc must be a positive integer, got {args.nproc}")
     argv = ["train", args.config, *args.overrides]
     if args.out:
         argv += ["--out", args.out]
@@ -182,7 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
     config_args(p, "optional")
     p.add_argument("--scenes", type=positive_int, default=2, help="procedural scenes to test")
     p.add_argument("--rotations", type=positive_int, default=None, help="order N of the rotation group to test")
-    p.add_argument("--tolerance", type=float, default=1e-4)
+    p.add_argument("--tolerance", type=nonnegative_float, default=1e-4)
     p.set_defaults(func=cmd_verify)
 
     p = sub.add_parser("predict", help="detect objects in a point cloud file")
@@ -192,8 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="boxes JSON (default: print)")
     p.add_argument("--rrd", default=None, help="also write a rerun recording")
     p.add_argument("--ply", default=None, help="also write a PLY of the box wireframes")
-    p.add_argument("--score-threshold", type=float, default=0.3)
-    p.add_argument("--features", type=int, default=None,
+    p.add_argument("--score-threshold", type=probability, default=0.3)
+    p.add_argument("--features", type=nonnegative_int, default=None,
                    help="feature columns after x,y,z in a .bin file (default: 3 colour, 1 outdoor model, else 0)")
     p.add_argument("--calib", default=None,
                    help="outdoor: the frame's KITTI calib file (crops the scan to the camera's view)")
@@ -227,8 +288,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_monitor)
 
     p = sub.add_parser("launch", help="distributed training with torchrun")
-    p.add_argument("--nproc", type=int, required=True)
-    p.add_argument("--max-restarts", type=int, default=0)
+    p.add_argument("--nproc", type=positive_int, required=True)
+    p.add_argument("--max-restarts", type=nonnegative_int, default=0)
     p.add_argument("--out", default=None)
     p.add_argument("--resume", action="store_true")
     config_args(p)
@@ -250,12 +311,17 @@ def main(argv: list[str] | None = None) -> int:
     if extra:
         args.overrides = list(args.overrides) + extra
     try:
+        check_output_paths(args)
         return int(args.func(args) or 0)
     except (ValueError, FileNotFoundError) as err:
         # user-fixable input: configs (ConfigError), checkpoints (CheckpointError), files, shapes,
         # NaN points — every library validation error is a ValueError naming the problem
         print(f"eon {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:  # the system refused a read or write (disk full, permissions, ...)
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"eon {args.command}: error: {where}{err.strerror or err}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"eon {args.command}: interrupted", file=sys.stderr)
         return 130

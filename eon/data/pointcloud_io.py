@@ -30,6 +30,29 @@ EXTENSIONS = (".ply", ".pcd", ".bin", ".npy")
 BOX_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
 
 
+NUMPY_MAGIC = {".npy": b"\x93NUMPY", ".npz": b"PK\x03\x04"}  # .npz files are zip archives
+
+
+def load_numpy(path, kind: str = ".npy"):
+    """``np.load(path, allow_pickle=False)`` of a ``kind`` (".npy" array or ".npz" archive) file;
+    ValueError naming the file when it is not one (a text file renamed, say) or is truncated, so
+    numpy's advice to unpickle untrusted bytes never reaches the user."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(64)
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read ({err.strerror or err})") from None
+    if not head.startswith(NUMPY_MAGIC[kind]):
+        printable = head and all(32 <= b < 127 or b in b"\t\r\n" for b in head)
+        holds = "nothing (empty file)" if not head else f"text ({head[:24]!r}...)" if printable else "other binary data"
+        raise ValueError(f"{path}: not a numpy {kind} file (no {kind} header; it holds {holds})")
+    try:
+        return np.load(path, allow_pickle=False)
+    except Exception as err:  # noqa: BLE001 - ValueError, EOFError, zipfile.BadZipFile, ...: a damaged file
+        raise ValueError(f"{path}: damaged or truncated {kind} file ({type(err).__name__}: {err})") from None
+
+
 # float32 squared distances overflow near 1e19 and lose centimetres beyond ~1e5 m
 MAX_COORDINATE = 1e5
 
@@ -83,10 +106,7 @@ def _read_bin(path: Path, num_features: int) -> tuple[np.ndarray, np.ndarray | N
 
 
 def _read_npy(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
-    try:
-        data = np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as err:
-        raise ValueError(f"{path}: not a readable .npy array ({err})") from None
+    data = load_numpy(path, ".npy")
     if data.ndim != 2 or data.shape[1] < 3 or not np.issubdtype(data.dtype, np.number):
         raise ValueError(f"{path}: expected a numeric array of shape [N, >=3], got {data.dtype} {list(data.shape)}")
     data = data.astype(np.float32)

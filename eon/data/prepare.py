@@ -104,7 +104,7 @@ def prepare_scannet(scans_dir, scan2cad_file, out_dir, splits_dir=None, progress
         raise ValueError(f"{scans_dir}: ScanNet scans folder does not exist")
     taxonomy = splits_dir / "shapenet_taxonomy.json"
     if not taxonomy.exists():
-        raise ValueError(f"{taxonomy}: ShapeNet taxonomy not found (pass splits_dir or set EON_SPLITS)")
+        raise ValueError(f"{taxonomy}: ShapeNet taxonomy not found (pass --splits DIR, splits_dir= from Python, or set EON_SPLITS)")
     class_map = ShapeNetClassMap(taxonomy)
     annotations = load_scan2cad_annotations(scan2cad_file)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -30,6 +30,7 @@ from eon.data.classes import (
     SYMMETRY_NONE,
     SYMMETRY_TWO_FOLD,
 )
+from eon.data.pointcloud_io import load_numpy
 from eon.data.schema import make_scene
 
 SYMMETRY_CODES = {
@@ -203,10 +204,7 @@ def scan2cad_mean_sizes(mean_size_file) -> torch.Tensor:
     the front axis first, so its first two columns are swapped; rows 0-8 and 12 are kept.
     """
     path = Path(mean_size_file)
-    try:
-        table = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as err:
-        raise ValueError(f"{path}: cannot read mean sizes ({err})") from None
+    table = load_numpy(path, ".npy")
     if table.shape != (13, 3) or not np.isfinite(table).all() or (table <= 0).any():
         raise ValueError(f"{path}: mean sizes must be 13 rows of 3 positive sizes, got shape {list(table.shape)}")
     rows = table[[0, 1, 2, 3, 4, 5, 6, 7, 8, 12]]
@@ -221,7 +219,7 @@ def read_cache(path) -> dict[str, np.ndarray]:
     """Arrays of one prepared ``<scene>.npz`` (no pickle); ValueError naming the file if broken."""
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as data:
+        with load_numpy(path, ".npz") as data:
             arrays = {key: data[key] for key in CACHE_KEYS}
     except KeyError as err:
         raise ValueError(f"{path}: prepared scene is missing array {err}") from None

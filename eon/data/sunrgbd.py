@@ -20,6 +20,7 @@ import torch
 from torch.utils.data import Dataset
 
 from eon.data.scannet import MMDet3DInfos, instance_from_boxes
+from eon.data.pointcloud_io import load_numpy
 from eon.data.schema import make_scene
 from eon.geometry.group import wrap_angle
 
@@ -96,9 +97,9 @@ class SunRGBDVoteNet(Dataset):
         frame = self.frames[index]
         pc_file, bbox_file = self.data_dir / f"{frame}_pc.npz", self.data_dir / f"{frame}_bbox.npy"
         try:
-            with np.load(pc_file, allow_pickle=False) as data:
+            with load_numpy(pc_file, ".npz") as data:
                 points = data["pc"]
-            rows = np.load(bbox_file, allow_pickle=False)
+            rows = load_numpy(bbox_file, ".npy")
         except KeyError:
             raise ValueError(f"{pc_file}: no 'pc' array") from None
         except (OSError, ValueError, EOFError) as err:

@@ -59,6 +59,8 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     Raises `CheckpointError` naming the file when it is missing, truncated, or lacks keys.
     """
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"checkpoint {path}: is a directory, not a checkpoint file (e.g. {path / 'checkpoints' / 'last.pt'})")
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path}: no such file")
     try:

@@ -258,6 +258,7 @@ class Trainer:
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp_dtype == torch.float16)
 
         self.step = 0  # optimizer steps done
+        self._saved_step: int | None = None  # the step of the newest complete checkpoint
         self.epoch = 0  # epoch in progress
         self.batch_in_epoch = 0  # batches of that epoch done
         self._stop_signal: int | None = None
@@ -299,7 +300,14 @@ class Trainer:
             torch.set_num_threads(self.config.num_threads)
         path = self._resume_path(resume)
         if path is not None:
-            self.load(path)
+            try:
+                self.load(path)
+            except CheckpointError as err:
+                epochs = sorted(self.checkpoint_dir.glob("epoch_*.pt"))
+                if path != self.last_checkpoint or not epochs or "does not fit" in str(err) or "other model" in str(err):
+                    raise
+                raise CheckpointError(f"{err}; the newest epoch checkpoint {epochs[-1]} is kept apart: copy it to "
+                                      f"{self.last_checkpoint} to resume from there") from None
         if self.dist.is_main:
             self._prepare_run_dir()
         self._publish("publish_config", self.resolved_config)
@@ -310,6 +318,8 @@ class Trainer:
             while self.epoch < self.config.epochs and (max_steps is None or self.step < max_steps):
                 if self._train_epoch(max_steps):
                     break
+        except OSError as err:  # disk full, quota, I/O error: one line that says what is safe
+            raise OSError(err.errno, self._stopped_by(err), err.filename) from None
         except KeyboardInterrupt:
             if self._boundary_buffers is not None:
                 # interrupted mid-step: the forward pass already moved the batch-norm statistics
@@ -492,15 +502,29 @@ class Trainer:
             warnings.warn(f"resuming {path} with different {changed}: the continuation will not repeat "
                           "the original run exactly", stacklevel=2)
         self.step, self.epoch, self.batch_in_epoch = state["step"], state["epoch"], state["batch_in_epoch"]
+        self._saved_step = self.step
+
+    def _stopped_by(self, err: OSError) -> str:
+        """The message for a system error that stops training: what failed and what is intact."""
+        if self._saved_step is None:
+            safe = "no checkpoint had been written yet"
+        else:
+            safe = f"the last checkpoint {self.last_checkpoint} (step {self._saved_step}) is intact"
+        return (f"{err.strerror or err} (training stopped at step {self.step}); {safe}: "
+                "fix the cause (free disk space?) and continue with --resume")
 
     def _save_last(self, copy_as: str | None = None) -> None:
         if not self.dist.is_main:
             return
         save_checkpoint(self.last_checkpoint, self.state_dict())
+        self._saved_step = self.step
         if copy_as is not None:
             tmp = self.checkpoint_dir / f".{copy_as}.tmp"
-            shutil.copyfile(self.last_checkpoint, tmp)
-            os.replace(tmp, self.checkpoint_dir / copy_as)
+            try:
+                shutil.copyfile(self.last_checkpoint, tmp)
+                os.replace(tmp, self.checkpoint_dir / copy_as)
+            finally:
+                tmp.unlink(missing_ok=True)
         self._publish("update_status", step=self.step, epoch=self.epoch, checkpoint=str(self.last_checkpoint),
                       metrics={})
 
@@ -510,7 +534,7 @@ class Trainer:
         if resume is False or resume is None:
             if self.last_checkpoint.exists():
                 raise ValueError(f"{self.run_dir} already holds a checkpoint ({self.last_checkpoint}); "
-                                 "resume it (resume='auto') or use a new run directory")
+                                 "continue it with --resume (Python: resume='auto') or use a new run directory")
             return None
         if resume == "auto":
             return self.last_checkpoint if self.last_checkpoint.exists() else None

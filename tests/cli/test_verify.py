@@ -62,4 +62,6 @@ def test_launch_validates_the_config_before_spawning_ranks(monkeypatch, capsys):
     monkeypatch.setattr(distributed, "launch", lambda *a, **k: spawned.append(a) or 0)
     assert main(["launch", "--nproc", "2", "procedural_votenet", "model.num_proposalz=3"]) == 2
     assert "model.num_proposalz" in capsys.readouterr().err and not spawned
-    assert main(["launch", "--nproc", "0", "procedural_votenet"]) == 2 and not spawned
+    with pytest.raises(SystemExit) as stop:
+        main(["launch", "--nproc", "0", "procedural_votenet"])
+    assert stop.value.code == 2 and not spawned

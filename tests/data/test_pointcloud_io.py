@@ -88,7 +88,7 @@ def test_errors_name_the_file_and_the_problem(tmp_path, cloud):
     with pytest.raises(ValueError, match=r"flat\.npy: expected a numeric array of shape \[N, >=3\]"):
         read_point_cloud(tmp_path / "flat.npy")
     (tmp_path / "junk.npy").write_bytes(b"not numpy")
-    with pytest.raises(ValueError, match=r"junk\.npy: not a readable \.npy array"):
+    with pytest.raises(ValueError, match=r"junk\.npy: not a numpy \.npy file \(no \.npy header"):
         read_point_cloud(tmp_path / "junk.npy")
     (tmp_path / "junk.ply").write_text("this is not a ply file\n")
     with pytest.raises(ValueError, match=r"junk\.ply: no points could be read"):

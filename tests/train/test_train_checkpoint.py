@@ -46,6 +46,8 @@ def test_crash_during_save_keeps_previous_checkpoint(tmp_path, monkeypatch):
 def test_bad_files_raise_checkpoint_error_naming_the_file(tmp_path):
     with pytest.raises(CheckpointError, match="missing.pt: no such file"):
         load_checkpoint(tmp_path / "missing.pt")
+    with pytest.raises(CheckpointError, match="is a directory, not a checkpoint file"):
+        load_checkpoint(tmp_path)
     truncated = tmp_path / "truncated.pt"
     save_checkpoint(truncated, _state(1))
     truncated.write_bytes(truncated.read_bytes()[:100])

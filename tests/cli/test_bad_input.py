@@ -1,0 +1,184 @@
+"""Bad input and faults: each ends in one line naming the problem (file, key or flag), a non-zero
+exit, and nothing overwritten or lost.
+
+Every bad input the suite tries, and where:
+
+| input or fault | what the user gets | test |
+|---|---|---|
+| `predict --ply/--out/--rrd` naming the input cloud or the checkpoint | refused, both files intact | cli/test_verify.py::test_predict_refuses_to_write_over_its_input_cloud_or_checkpoint |
+| `--max-steps 0`, `--rotations -2/0`, `--scenes 0`, `--max-scenes -1` | argparse error naming the flag | cli/test_verify.py::test_counts_below_one_are_refused_naming_the_flag |
+| `--tolerance -1`, `--score-threshold nan/2`, `--features -1`, `--max-restarts -1`, `--nproc 0` | argparse error naming the flag | here: test_numbers_out_of_range_are_refused_naming_the_flag |
+| `--resume --max-steps N` at step N | trains nothing more | train/test_trainer.py::test_resume_at_max_steps_trains_no_further_step |
+| C_4 weights into `model.num_rotations=3` (or 8), another detector | the differing settings named | config/test_config.py::test_weights_of_another_group_order_are_refused_naming_the_setting, test_checkpoint_config_mismatch_is_one_clear_error |
+| two trainings in one run directory | refused, naming the holder's pid; stale lock and `.last.pt.*.tmp` removed | train/test_trainer.py::test_a_run_directory_in_use_by_another_training_is_refused |
+| CUDA asked for on a CPU-only torch | one line | train/test_trainer.py::test_cuda_on_a_torch_without_cuda_is_one_clear_error |
+| `--out` that is a file, a directory where a file is expected, a path under a file, an unwritable folder | refused before any work, naming the flag | here: test_output_paths_are_checked_before_any_work |
+| disk full (ENOSPC) while training | the file, the step, and which checkpoint is intact | here: test_disk_full_while_training_says_which_checkpoint_is_intact |
+| a system error anywhere else (permissions, I/O) | `eon CMD: error: FILE: reason`, exit 1 | here: test_system_errors_are_one_line |
+| random bytes / foreign pickle / truncated `.pt` | why it is unreadable; no weights_only advice | train/test_train_checkpoint.py::test_bad_files_raise_checkpoint_error_naming_the_file |
+| truncated `last.pt` on `--resume` | points to the newest intact `epoch_*.pt` | here: test_a_truncated_last_checkpoint_points_to_the_epoch_checkpoint |
+| `--resume` with changed model overrides | refused, naming the settings | config/test_config.py::test_resume_with_other_model_settings_is_refused_naming_them |
+| an existing run directory without `--resume` | the message names `--resume` | here: test_messages_name_the_flags_not_internal_arguments |
+| coordinates of 1e30, NaN points, odd `.bin` sizes, missing files | one line naming the file | data/test_pointcloud_io.py, cli/test_predict.py::test_bad_inputs_exit_2_with_one_line |
+| a text file named `.npy` / `.npz`, an empty one, a truncated `.npz` | "not a numpy .npy file" / "damaged or truncated", no pickle advice | here: test_files_that_are_not_numpy_files_are_named |
+| a binary file as the config | "not a YAML text file" naming it | here: test_a_binary_config_file_is_named |
+| bad config keys, types, values, overrides | key, file or "command-line override" named | config/test_config.py |
+| `eon launch` with a bad config | one line before any rank starts | cli/test_verify.py::test_launch_validates_the_config_before_spawning_ranks |
+| `prepare` on an empty scans folder, a truncated prepared `.npz`, a broken scene | error / redone / reported and skipped | data/test_real_scan2cad.py::test_prepare_goes_on_past_a_broken_scene_and_restarts |
+| telemetry port 99999, malformed endpoints | config error naming the endpoint | telemetry/test_payload.py::test_config_validation |
+| malformed telemetry messages | skipped, the monitor goes on | telemetry/test_faults.py |
+| malformed KITTI/Scan2CAD/SUN RGB-D files | the file and line named | data/test_real_kitti.py, data/test_real_scan2cad.py, data/test_real_sunrgbd.py |
+| KITTI evaluation frames with missing keys, NaN, degenerate boxes | the frame and key named | eval/test_eval_kitti.py::test_bad_input_raises_clear_errors |
+"""
+
+import errno
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from eon.cli import main
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
+import train_dummy as dummy  # noqa: E402
+
+
+def one_error_line(capsys, command: str) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"eon {command}: error: "), err
+    return err[0]
+
+
+@pytest.mark.parametrize("argv,flag,problem", [
+    (["eval", "procedural_votenet", "--checkpoint", "x.pt", "--out", "{dir}"], "--out", "is a directory"),
+    (["predict", "cloud.npy", "--checkpoint", "x.pt", "--out", "{dir}"], "--out", "is a directory"),
+    (["predict", "cloud.npy", "--checkpoint", "x.pt", "--rrd", "{file}/x.rrd"], "--rrd", "is a file, not a directory"),
+    (["predict", "cloud.npy", "--checkpoint", "x.pt", "--label-2", "{file}"], "--label-2", "is a file; give a directory"),
+    (["train", "procedural_votenet", "--out", "{file}"], "--out", "is a file; give a directory"),
+    (["train", "procedural_votenet", "--out", "{file}/run"], "--out", "is a file, not a directory"),
+    (["show", "procedural", "--out", "{dir}"], "--out", "is a directory"),
+    (["demo", "--out", "{locked}/demo"], "--out", "is not writable"),
+])
+def test_output_paths_are_checked_before_any_work(tmp_path, argv, flag, problem, capsys):
+    folder, file, locked = tmp_path / "folder", tmp_path / "file", tmp_path / "locked"
+    folder.mkdir()
+    file.write_text("keep me")
+    locked.mkdir(mode=0o555)
+    if problem == "is not writable" and __import__("os").access(locked, __import__("os").W_OK):
+        pytest.skip("running as a user who can write anywhere (root)")
+    argv = [a.format(dir=folder, file=file, locked=locked) for a in argv]
+    assert main(argv) == 2
+    line = one_error_line(capsys, argv[0])
+    assert f"{flag} " in line and problem in line
+    assert file.read_text() == "keep me" and list(folder.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv,flag", [
+    (["verify", "procedural_eon_votenet", "--tolerance", "-1"], "--tolerance"),
+    (["predict", "c.npy", "--checkpoint", "x.pt", "--score-threshold", "nan"], "--score-threshold"),
+    (["predict", "c.npy", "--checkpoint", "x.pt", "--score-threshold", "2"], "--score-threshold"),
+    (["predict", "c.npy", "--checkpoint", "x.pt", "--features", "-1"], "--features"),
+    (["launch", "procedural_votenet", "--nproc", "2", "--max-restarts", "-1"], "--max-restarts"),
+    (["launch", "procedural_votenet", "--nproc", "0"], "--nproc"),
+])
+def test_numbers_out_of_range_are_refused_naming_the_flag(argv, flag, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 2
+    assert f"argument {flag}: must be" in capsys.readouterr().err
+
+
+def make_trainer(run_dir, **config):
+    from eon.train import Trainer
+
+    torch.manual_seed(0)
+    return Trainer(dummy.make_model(), dummy.TinyLoss(), dummy.TinyScenes(10), dummy.collate,
+                   dummy.tiny_config(**config), run_dir)
+
+
+def test_disk_full_while_training_says_which_checkpoint_is_intact(tmp_path, monkeypatch):
+    import eon.train.checkpoint as checkpoint
+
+    real_save, calls = torch.save, []
+
+    def save_then_disk_full(obj, f, *args, **kwargs):
+        calls.append(1)
+        if len(calls) >= 3:  # steps 1 and 2 are saved, the disk fills up at step 3
+            f.write(b"partial")
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_save(obj, f, *args, **kwargs)
+
+    monkeypatch.setattr(checkpoint.torch, "save", save_then_disk_full)
+    with pytest.raises(OSError) as err:
+        make_trainer(tmp_path, checkpoint_every=1).fit()
+    message = str(err.value)
+    assert err.value.errno == errno.ENOSPC
+    assert "No space left on device (training stopped at step 3)" in message
+    assert f"the last checkpoint {tmp_path / 'checkpoints' / 'last.pt'} (step 2) is intact" in message
+    assert "--resume" in message
+    monkeypatch.setattr(checkpoint.torch, "save", real_save)
+    assert checkpoint.load_checkpoint(tmp_path / "checkpoints" / "last.pt")["step"] == 2
+    assert not list((tmp_path / "checkpoints").glob(".*.tmp"))  # no half-written file left behind
+    assert not (tmp_path / ".train.lock").exists()
+    assert make_trainer(tmp_path, checkpoint_every=1).fit(resume="auto")["step"] == 9  # the run goes on
+
+
+def test_system_errors_are_one_line(monkeypatch, capsys):
+    import eon.pipeline
+
+    def disk_full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device (training stopped at step 7); ...", "runs/x/metrics.jsonl")
+
+    monkeypatch.setattr(eon.pipeline, "train", disk_full)
+    assert main(["train", "procedural_votenet", "--out", "runs/never-created"]) == 1
+    line = one_error_line(capsys, "train")
+    assert line == "eon train: error: runs/x/metrics.jsonl: No space left on device (training stopped at step 7); ..."
+
+
+def test_a_truncated_last_checkpoint_points_to_the_epoch_checkpoint(tmp_path):
+    from eon.train.checkpoint import CheckpointError
+
+    make_trainer(tmp_path, epochs=2).fit()
+    last = tmp_path / "checkpoints" / "last.pt"
+    last.write_bytes(last.read_bytes()[:1000])  # an interrupted copy
+    with pytest.raises(CheckpointError, match="last.pt: is truncated") as err:
+        make_trainer(tmp_path, epochs=3).fit(resume="auto")
+    assert f"the newest epoch checkpoint {tmp_path / 'checkpoints' / 'epoch_0001.pt'} is kept apart" in str(err.value)
+
+
+def test_messages_name_the_flags_not_internal_arguments(tmp_path):
+    make_trainer(tmp_path, epochs=1).fit()
+    with pytest.raises(ValueError, match="already holds a checkpoint .* continue it with --resume"):
+        make_trainer(tmp_path, epochs=1).fit()
+
+
+def test_files_that_are_not_numpy_files_are_named(tmp_path):
+    from eon.data.pointcloud_io import read_point_cloud
+    from eon.data.scan2cad import read_cache
+
+    text = tmp_path / "cloud.npy"
+    text.write_text("x y z\n1 2 3\n")
+    with pytest.raises(ValueError, match=r"cloud.npy: not a numpy .npy file \(no .npy header; it holds text") as err:
+        read_point_cloud(text)
+    assert "pickle" not in str(err.value)
+    (tmp_path / "empty.npy").write_bytes(b"")
+    with pytest.raises(ValueError, match=r"empty.npy: not a numpy .npy file .* nothing \(empty file\)"):
+        read_point_cloud(tmp_path / "empty.npy")
+    scene = tmp_path / "scene0000_00.npz"
+    np.savez(scene, points=np.zeros((4, 3)))
+    scene.write_bytes(scene.read_bytes()[:40])  # truncated: the zip directory is gone
+    with pytest.raises(ValueError, match="scene0000_00.npz: damaged or truncated .npz file"):
+        read_cache(scene)
+    scene.write_text("not an archive")
+    with pytest.raises(ValueError, match="scene0000_00.npz: not a numpy .npz file"):
+        read_cache(scene)
+
+
+def test_a_binary_config_file_is_named(tmp_path, capsys):
+    config = tmp_path / "model.yaml"
+    config.write_bytes(b"model:\n  \x96\xff\x00 binary")
+    assert main(["train", str(config), "--out", str(tmp_path / "run")]) == 2
+    line = one_error_line(capsys, "train")
+    assert "model.yaml: not a YAML text file (byte 9 is 0x96, not UTF-8)" in line
