@@ -1,7 +1,16 @@
 base: procedural_eon_votenet
 name: demo_eon_votenet
 description: "`eon demo`: EON-VoteNet (KPConv, C_4) on procedural rooms at a few-minute CPU budget"
-# 6 epochs (180 steps of batch 8), the two models trained one after the other with both cores, to
-# stay within 10 minutes on 2 cores (measured at 240 steps: VoteNet's run 260 s, EON-VoteNet's 450 s,
-# 0.6 and 1.5 s/step; the demo took 748 s in all). Neither model reaches the demo's target here
-train: {epochs: 6, lr_decay_epochs: [5], bn_momentum_step: 2}
+# Chosen by measurement (eon train with these settings, one thread, seed 0; val mAP@0.25):
+# - 3072 points per room (seeds 384, FPS [768, 384, 192, 48]) learn as fast per step as 4096 and
+#   cost ~3/4: 11.2 / 21.3 / 26.7 / 33.3 at steps 120 / 180 / 240 / 300 (4096 points, 720-step
+#   study: 10.4 / - / 29.5 / - at 120 / 240, mean of two seeds).
+# - constant learning rate: a decay at 3/4 of a short run stops the fastest part of the learning
+#   (240 steps with x0.1 at step 180: 19.9 against 26.7-29.5 without).
+# - 10 epochs = 300 steps of batch 8; both models in turn with both cores, to stay within 10
+#   minutes on 2 cores after install.
+data:
+  num_points: 3072
+model:
+  kpconv: {npoints: [768, 384, 192, 48], num_seeds: 384}
+train: {epochs: 10, lr_decay_epochs: [], bn_momentum_step: 8}

@@ -1,7 +1,11 @@
 base: procedural_votenet
 name: demo_votenet
 description: "`eon demo`: VoteNet (KPConv, plain) at the same budget as demo_eon_votenet"
-# 6 epochs (180 steps of batch 8), the two models trained one after the other with both cores, to
-# stay within 10 minutes on 2 cores (measured at 240 steps: VoteNet's run 260 s, EON-VoteNet's 450 s,
-# 0.6 and 1.5 s/step; the demo took 748 s in all). Neither model reaches the demo's target here
-train: {epochs: 6, lr_decay_epochs: [5], bn_momentum_step: 2}
+# The same data, points, schedule and budget as demo_eon_votenet (see there for how they were
+# chosen); VoteNet, measured the same way: 6.5 val mAP@0.25 at step 120 (4096 points, 720-step
+# study: 5.1 at 120, 15.3 at 240, 23.5 at 360).
+data:
+  num_points: 3072
+model:
+  kpconv: {npoints: [768, 384, 192, 48], num_seeds: 384}
+train: {epochs: 10, lr_decay_epochs: [], bn_momentum_step: 8}
