@@ -4,8 +4,9 @@ Entity layout under ``entity`` (e.g. ``scene`` or ``scene/<run>/<rank>``)::
 
     <entity>             AnnotationContext: class id -> name + colour (static)
     <entity>/points      Points3D (RGB colours, or grey)
-    <entity>/gt          Boxes3D, class ids and names
-    <entity>/pred        Boxes3D, class ids, "name score" labels
+    <entity>/gt          Boxes3D, class ids and names: thin white wireframes next to predictions,
+                         in class colours with their names when drawn alone
+    <entity>/pred        Boxes3D in class colours, "name score" labels
 
 Boxes are ``(cx, cy, cz, dx, dy, dz, yaw)`` in the z-up scene frame (DESIGN.md). Every function
 takes the ``rr.RecordingStream`` to write to (no global recording).
@@ -19,7 +20,9 @@ from collections.abc import Sequence
 import numpy as np
 import rerun as rr
 
-POINT_GREY = (150, 150, 150)
+POINT_GREY = (120, 120, 120)
+TRUTH_COLOR = (235, 235, 235)  # ground truth next to predictions: white, thin
+TRUTH_LINE, PRED_LINE = 1.0, 2.5  # box line widths, UI points
 
 
 def class_colors(num_classes: int) -> np.ndarray:
@@ -38,8 +41,9 @@ def class_annotation_context(class_names: Sequence[str]) -> rr.AnnotationContext
     )
 
 
-def boxes3d(boxes, labels, class_names: Sequence[str], scores=None) -> rr.Boxes3D:
-    """rr.Boxes3D of boxes [K,7] with class ids ``labels`` [K] (and ``scores`` [K] in the labels)."""
+def boxes3d(boxes, labels, class_names: Sequence[str], scores=None, **style) -> rr.Boxes3D:
+    """rr.Boxes3D of boxes [K,7] in class colours, labelled with the class names of ``labels`` [K]
+    (and ``scores`` [K]: "name score"); ``style``: more rr.Boxes3D fields (colors, radii, ...)."""
     boxes = np.asarray(boxes, dtype=np.float32).reshape(-1, 7)
     labels = np.asarray(labels, dtype=np.int64).reshape(-1)
     names = [class_names[i] if 0 <= i < len(class_names) else str(i) for i in labels]
@@ -51,7 +55,14 @@ def boxes3d(boxes, labels, class_names: Sequence[str], scores=None) -> rr.Boxes3
         rotation_axis_angles=[rr.RotationAxisAngle(axis=[0.0, 0.0, 1.0], radians=float(y)) for y in boxes[:, 6]],
         class_ids=labels,
         labels=names,
+        **({"radii": rr.Radius.ui_points(PRED_LINE)} | style),
     )
+
+
+def truth_boxes3d(boxes, labels, class_names: Sequence[str]) -> rr.Boxes3D:
+    """Ground truth to compare predictions with: thin white wireframes, class names only on hover."""
+    return boxes3d(boxes, labels, class_names, colors=TRUTH_COLOR, radii=rr.Radius.ui_points(TRUTH_LINE),
+                   show_labels=False)
 
 
 def log_scene(
@@ -67,7 +78,8 @@ def log_scene(
     point_colors=None,
     step: int | None = None,
 ) -> None:
-    """Log points [P,3] (``point_colors`` [P,3] in [0,1] or uint8), gt and predicted boxes.
+    """Log points [P,3] (``point_colors`` [P,3] in [0,1] or uint8), gt and predicted boxes (with
+    predictions, even none, the gt is drawn as `truth_boxes3d`).
 
     ``step`` sets the "step" timeline (the monitor logs a probe scene per training step).
     """
@@ -83,6 +95,17 @@ def log_scene(
             colors = (np.clip(colors, 0.0, 1.0) * 255).round().astype(np.uint8)
     rec.log(f"{entity}/points", rr.Points3D(points, colors=colors[:, :3], radii=rr.Radius.ui_points(2.0)))
     if gt_boxes is not None:
-        rec.log(f"{entity}/gt", boxes3d(gt_boxes, gt_labels, class_names))
+        style = boxes3d if pred_boxes is None else truth_boxes3d
+        rec.log(f"{entity}/gt", style(gt_boxes, gt_labels, class_names))
     if pred_boxes is not None:
         rec.log(f"{entity}/pred", boxes3d(pred_boxes, pred_labels, class_names, pred_scores))
+
+
+def overview_eye(points) -> tuple[np.ndarray, np.ndarray]:
+    """A camera (position, look_target) seeing the whole scene of ``points`` [P,3] at an angle from
+    above, from the -y side (z up)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    low, high = points.min(axis=0), points.max(axis=0)
+    target = (low + high) / 2
+    extent = float(np.linalg.norm(high - low))
+    return target + extent * np.array([-0.25, -0.75, 0.75]), target

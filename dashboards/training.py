@@ -4,12 +4,14 @@ Entity layout (``<run>``/``<rank>`` as in the zenoh keys; names split on ``/``, 
 escaped for rerun)::
 
     metrics/<run>/<rank>/<name>      Scalars on the "step" timeline
-    eval/<run>/<rank>/<name>[/<cls>]  Scalars (per-class AP curves)
-    eval/<run>/<rank>/table          TextDocument, markdown table of the latest eval
+    eval/<run>/<rank>/<name>[/<cls>]  Scalars (e.g. val/mAP@0.25, and per-class AP curves)
+    eval/<run>/<rank>/table          TextDocument, markdown table of the latest eval (classes as rows)
     config/<run>/<rank>              TextDocument, the run's config as JSON
     scene/<run>/<rank>               probe scene (dashboards/scene.py)
     workers                          TextLog: ranks joining / leaving, checkpoints
     monitor/log                      TextLog: the monitor's own warnings (malformed messages)
+
+Every event is logged on the "step" timeline (the monitor sets it for the logs, too).
 
 Every function takes the ``rr.RecordingStream`` to write to (no global recording).
 """
@@ -54,23 +56,36 @@ def log_metrics(
         rec.log(metric_entity(run, rank, name), rr.Scalars(value))
 
 
-def _cell(value: float | None) -> str:
-    return "-" if value is None else f"{value:.4g}"
+def _cell(value: float | None, percent: bool = False) -> str:
+    if value is None:
+        return "-"
+    return f"{100 * value:.1f}" if percent else f"{value:.4g}"
+
+
+def _summary_key(column: str, stat: str) -> str:
+    """The flat result summarising a per-class column: ("val/AP@0.25", "mAP") -> "val/mAP@0.25"."""
+    head, sep, tail = column.rpartition("/")
+    return head + sep + stat + tail.removeprefix("AP")
 
 
 def eval_table(results: Mapping) -> str:
-    """Markdown: one row per per-class result (e.g. AP@0.25), one column per class,
-    then the flat results (e.g. mAP@0.25) as a two-column table."""
+    """Markdown, in percent: one row per class, one column per per-class result (e.g.
+    "val/AP@0.25"), then a row of each column's mean (mAP) and recall (AR) where the results have
+    them ("val/mAP@0.25", "val/AR@0.25"); other flat results follow as a two-column table."""
     nested = {k: v for k, v in results.items() if isinstance(v, Mapping)}
     flat = {k: v for k, v in results.items() if not isinstance(v, Mapping)}
     lines = []
     if nested:
+        columns = list(nested)
         classes = list(dict.fromkeys(c for v in nested.values() for c in v))
-        lines.append("| | " + " | ".join(classes) + " |")
-        lines.append("|---" * (len(classes) + 1) + "|")
-        for name, per_class in nested.items():
-            cells = [_cell(per_class.get(c)) for c in classes]
-            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append("| class | " + " | ".join(columns) + " |")
+        lines.append("|---" + "|--:" * len(columns) + "|")
+        for cls in classes:
+            lines.append(f"| {cls} | " + " | ".join(_cell(nested[c].get(cls), True) for c in columns) + " |")
+        for stat in ("mAP", "AR"):
+            keys = [_summary_key(c, stat) for c in columns]
+            if any(k in flat for k in keys):
+                lines.append(f"| **{stat}** | " + " | ".join(_cell(flat.pop(k, None), True) for k in keys) + " |")
         lines.append("")
     if flat:
         lines += ["| metric | value |", "|---|---|"]
@@ -78,15 +93,24 @@ def eval_table(results: Mapping) -> str:
     return "\n".join(lines)
 
 
+def series_name(run: str, rank: int, name: str) -> str:
+    """Legend entry of an eval curve: its split (the name without its last part), run and rank."""
+    head = name.rpartition("/")[0] or name
+    return f"{head} ({run}/{rank})"
+
+
 def log_eval(rec: rr.RecordingStream, run: str, rank: int, step: int, results: Mapping) -> None:
-    """Eval results at ``step``: scalars (None skipped) and a markdown table."""
+    """Eval results at ``step``: scalars (None skipped; each flat one named by `series_name`) and
+    a markdown table (`eval_table`)."""
     rec.set_time("step", sequence=step)
     for name, value in results.items():
+        if not isinstance(value, Mapping):
+            rec.log(eval_entity(run, rank, name), rr.SeriesLines(names=series_name(run, rank, name)), static=True)
         leaves = value.items() if isinstance(value, Mapping) else [("", value)]
         for cls, v in leaves:
             if v is not None:
                 rec.log(entity("eval", run, rank, name, cls), rr.Scalars(v))
-    text = f"### {run} rank {rank}, step {step}\n\n" + eval_table(results)
+    text = f"### {run} rank {rank}, step {step}: AP (percent)\n\n" + eval_table(results)
     rec.log(eval_entity(run, rank, "table"), rr.TextDocument(text, media_type="text/markdown"))
 
 

@@ -146,32 +146,62 @@ def _equivariance_lines(detectors: dict, configs: dict) -> str:
     return "\n".join(lines)
 
 
+TUNING_ROOMS = 8  # validation rooms after the one shown, on which each model's score threshold is chosen
+
+
 @torch.no_grad()
-def write_recording(path: Path, detectors: dict, config) -> Path:
-    """One validation room: points, ground truth and each model's detections, in a .rrd file."""
+def write_recording(path: Path, detectors: dict, config, score_threshold: float | None = None) -> Path:
+    """One validation room in a .rrd file with its blueprint: a 3D view per model, side by side and
+    from the same camera, each with the ground truth (white wireframes) and the detections that
+    model would keep (class colours, "class score" labels): those scoring at least
+    ``score_threshold``, by default the model's own operating point (`operating_threshold`)."""
     import rerun as rr
 
-    from dashboards.scene import log_scene
+    from dashboards.blueprints import DEMO, demo_blueprint, demo_pred_entity
+    from dashboards.scene import boxes3d, log_scene, overview_eye, truth_boxes3d
     from eon.data.collate import collate_scenes
 
     dataset = eval_datasets(config)["val"]
     scene = dataset[0]
     batch = collate_scenes([scene], config.data.max_objects)
     names = list(class_names(config.data))
+    points = scene["points"].numpy()
+    gt_mask = batch["gt", "mask"][0]
+    detections, titles = {}, {}
+    for method, detector in detectors.items():
+        threshold = operating_threshold(detector, dataset, config) if score_threshold is None else score_threshold
+        out = detector(batch.clone())
+        keep = out["detection", "mask"][0] & (out["detection", "scores"][0] >= threshold)
+        detections[method] = [out["detection", key][0][keep].numpy() for key in ("boxes", "labels", "scores")]
+        titles[method] = f"{method}: {int(keep.sum())} detections scoring >= {threshold:.2f}"
     path.parent.mkdir(parents=True, exist_ok=True)
     recording = rr.RecordingStream("eon_demo")
-    recording.save(str(path))
+    recording.save(str(path), default_blueprint=demo_blueprint(list(detectors), overview_eye(points), titles))
     recording.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    gt_mask = batch["gt", "mask"][0]
-    for method, detector in detectors.items():
-        out = detector(batch.clone())
-        keep = out["detection", "mask"][0] & (out["detection", "scores"][0] > 0.3)
-        log_scene(
-            recording, f"demo/{method}", scene["points"].numpy(), names,
-            gt_boxes=batch["gt", "boxes"][0][gt_mask].numpy(), gt_labels=batch["gt", "labels"][0][gt_mask].numpy(),
-            pred_boxes=out["detection", "boxes"][0][keep].numpy(), pred_labels=out["detection", "labels"][0][keep].numpy(),
-            pred_scores=out["detection", "scores"][0][keep].numpy(),
-        )
+    log_scene(recording, DEMO, points, names)
+    gt_boxes, gt_labels = batch["gt", "boxes"][0][gt_mask].numpy(), batch["gt", "labels"][0][gt_mask].numpy()
+    recording.log(f"{DEMO}/gt", truth_boxes3d(gt_boxes, gt_labels, names), static=True)
+    for method, (boxes, labels, scores) in detections.items():
+        recording.log(demo_pred_entity(method), boxes3d(boxes, labels, names, scores), static=True)
+    kept = ("at least the score in its title" if score_threshold is None else f"at least {score_threshold:g}")
+    legend = (f"**White wireframes**: the ground truth ({len(gt_boxes)} objects). **Coloured boxes**: the detections "
+              f"of the model named above the view, coloured by class and labelled *class score*: those scoring {kept}"
+              + (f" (the model's best-F1 threshold at IoU 0.25 on {TUNING_ROOMS} other validation rooms)"
+                 if score_threshold is None else "") + ". One validation room, the same camera in every view.")
+    recording.log(f"{DEMO}/legend", rr.TextDocument(legend, media_type="text/markdown"), static=True)
     recording.flush()
     recording.disconnect()
     return path
+
+
+@torch.no_grad()
+def operating_threshold(detector, dataset, config) -> float:
+    """The score threshold of best F1 (IoU 0.25, classes pooled) on the validation rooms 1..TUNING_ROOMS
+    (room 0 is the one the recording shows)."""
+    from eon.data.collate import collate_scenes
+    from eon.eval.indoor import IndoorEvaluator
+
+    scenes = [dataset[i] for i in range(1, min(len(dataset), TUNING_ROOMS + 1))] or [dataset[0]]
+    evaluator = IndoorEvaluator(class_names(config.data))
+    evaluator.update_batch(detector(collate_scenes(scenes, config.data.max_objects)))
+    return evaluator.operating_point(0.25)["threshold"]

@@ -39,6 +39,7 @@ MAX_METRIC_NAMES = 256  # beyond this, new names are still logged but get no plo
 MAX_STREAMS = 1024  # (run, rank) pairs followed at once; more are refused (memory bound)
 BLUEPRINT_EVERY_S = 1.0  # re-send the blueprint at most this often
 KINDS = ("config", "metrics", "eval", "boxes", "status")
+APP_ID = "eon-monitor"  # the application id of its recordings (a blueprint file must name it too)
 
 
 def parse_key(key: str) -> tuple[str, int, str]:
@@ -51,18 +52,25 @@ def parse_key(key: str) -> tuple[str, int, str]:
     return check_run_name(parts[1], key), int(parts[2]), parts[3]
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
-def spawn_viewer(memory_limit: str = "2GB") -> tuple[subprocess.Popen, str]:
-    """Start a rerun viewer bound to 127.0.0.1 in its own process group; returns (process, url)."""
+def viewer_executable() -> str:
+    """The `rerun` viewer: on PATH, or next to this Python (a virtual environment's bin)."""
     exe = shutil.which("rerun") or os.path.join(os.path.dirname(sys.executable), "rerun")
     if not os.path.exists(exe):
-        raise ValueError("cannot spawn a viewer: no `rerun` executable on PATH")
-    port = _free_port()
+        raise ValueError("cannot start a viewer: no `rerun` executable on PATH")
+    return exe
+
+
+def spawn_viewer(memory_limit: str = "2GB") -> tuple[subprocess.Popen, str]:
+    """Start a rerun viewer bound to 127.0.0.1 in its own process group; returns (process, url)."""
+    exe = viewer_executable()
+    port = free_port()
     cmd = [exe, "--bind", "127.0.0.1", "--port", str(port), "--memory-limit", memory_limit]
     proc = subprocess.Popen(cmd, start_new_session=True)
     # Wait for its server to come up, then a moment more: a viewer without a display opens the
@@ -134,6 +142,8 @@ class Monitor:
         self.handled = self.dropped = self.malformed = 0
         self.streams: dict[tuple[str, int], dict] = {}  # (run, rank) -> {"alive", "status"}
         self.metric_names: set[str] = set()
+        self.eval_names: set[str] = set()  # flat scalar eval results, e.g. "val/mAP@0.25"
+        self.metric_max: dict[str, float] = {}  # largest value of each non-loss metric (axis tops)
         self._blueprint_dirty, self._blueprint_sent = True, 0.0
 
     # ------------------------------------------------------------ zenoh side
@@ -180,7 +190,7 @@ class Monitor:
             sinks.append(rr.GrpcSink(self.viewer))
         if self.save_path is not None:
             sinks.append(rr.FileSink(os.fspath(self.save_path)))
-        self._rec = rr.RecordingStream("eon-monitor")
+        self._rec = rr.RecordingStream(APP_ID)
         self._rec.set_sinks(*sinks, default_blueprint=monitor_blueprint())
 
         prefix = f"eon/{self.run_filter or '*'}/*"
@@ -205,18 +215,20 @@ class Monitor:
 
     def _handle(self, kind: str, key: str, data: bytes | None) -> None:
         from dashboards import training
+        from dashboards.blueprints import axis_top, is_loss
         from dashboards.scene import log_scene
 
         rec = self._rec
+        self._set_time()
         run, rank, _ = parse_key(key)
-        rec.reset_time()
-        rec.set_time("wall_time", timestamp=time.time())
         stream = self.streams.get((run, rank))
         if stream is None:
             if len(self.streams) >= MAX_STREAMS:
                 raise ValueError(f"{key}: already following {MAX_STREAMS} (run, rank) streams")
             stream = self.streams[(run, rank)] = {"alive": False, "status": {}}
             self._blueprint_dirty = True
+        # events that carry no step (joins, leaves) go on the step timeline at the stream's last step
+        rec.set_time("step", sequence=stream["status"].get("step") or 0)
         if kind == "join":
             stream["alive"] = True
             training.log_worker_event(rec, f"{run} rank {rank} joined")
@@ -229,13 +241,16 @@ class Monitor:
             step, epoch, metrics = payload.parse_metrics(data, key)
             stream["status"].update(step=step, epoch=epoch)
             training.log_metrics(rec, run, rank, step, metrics)
-            new = set(metrics) - self.metric_names
-            if new and len(self.metric_names) < MAX_METRIC_NAMES:
-                self.metric_names |= set(sorted(new)[: MAX_METRIC_NAMES - len(self.metric_names)])
-                self._blueprint_dirty = True
+            self._add_names(self.metric_names, metrics)
+            for name, value in metrics.items():
+                if name in self.metric_names and not is_loss(name):
+                    grown = axis_top(value) > axis_top(self.metric_max.get(name, 0.0))
+                    self.metric_max[name] = max(value, self.metric_max.get(name, value))
+                    self._blueprint_dirty |= grown
         elif kind == "eval":
             step, results = payload.parse_eval(data, key)
             training.log_eval(rec, run, rank, step, results)
+            self._add_names(self.eval_names, [n for n, v in results.items() if not isinstance(v, dict)])
         elif kind == "boxes":
             step, names, a = payload.parse_boxes(data, key)
             log_scene(
@@ -248,6 +263,8 @@ class Monitor:
         elif kind == "status":
             status = payload.parse_status(data, key)
             checkpoint = status.get("checkpoint")
+            if isinstance(status.get("step"), int):
+                rec.set_time("step", sequence=status["step"])
             if checkpoint and checkpoint != stream["status"].get("checkpoint"):
                 msg = f"{run} rank {rank} checkpoint {checkpoint} (step {status.get('step')})"
                 training.log_worker_event(rec, msg)
@@ -255,12 +272,30 @@ class Monitor:
         else:
             raise ValueError(f"{key}: unknown message kind {kind!r}")
 
+    def _set_time(self, step: int | None = None) -> None:
+        self._rec.reset_time()
+        self._rec.set_time("wall_time", timestamp=time.time())
+        if step is not None:
+            self._rec.set_time("step", sequence=step)
+
+    def _add_names(self, names: set[str], new) -> None:
+        """Add ``new`` names to ``names`` (a plot each), up to MAX_METRIC_NAMES."""
+        new = set(new) - names
+        if new and len(names) < MAX_METRIC_NAMES:
+            names |= set(sorted(new)[: MAX_METRIC_NAMES - len(names)])
+            self._blueprint_dirty = True
+
+    def latest_step(self) -> int:
+        """The highest step any stream has reached (0 before any)."""
+        return max((s["status"].get("step") or 0 for s in self.streams.values()), default=0)
+
     def _send_blueprint(self, force: bool = False) -> None:
         from dashboards.blueprints import monitor_blueprint
 
         now = time.monotonic()
         if self._blueprint_dirty and (force or now - self._blueprint_sent >= BLUEPRINT_EVERY_S):
-            self._rec.send_blueprint(monitor_blueprint(self.metric_names, list(self.streams)))
+            blueprint = monitor_blueprint(self.metric_names, list(self.streams), self.eval_names, self.metric_max)
+            self._rec.send_blueprint(blueprint)
             self._blueprint_dirty, self._blueprint_sent = False, now
 
     def _next(self, timeout: float):
@@ -294,6 +329,7 @@ class Monitor:
 
                 if self.malformed <= 20:
                     log.warning("skipped message: %s", err)
+                self._set_time(self.latest_step())
                 log_monitor_warning(self._rec, f"skipped {item[1]}: {err}")
         self._send_blueprint()
         return item is not None

@@ -197,6 +197,27 @@ class IndoorEvaluator:
             results[f"AR@{key}"] = _mean(recalls.values())
         return results
 
+    def operating_point(self, iou_threshold: float = 0.25) -> dict:
+        """The score threshold a user would keep detections at: the one of best F1 with all classes
+        pooled (a detection at or above it is kept; matching as in `compute`). Returns
+        {"threshold", "precision", "recall", "f1"}; threshold 1.0 and zeros without detections."""
+        matched, scores, total_gt = [], [], 0
+        for c in range(len(self.class_names)):
+            scene, class_scores, ious, num_gt = self._class_inputs(c)
+            total_gt += int(sum(num_gt))
+            matched.append(match_detections(scene, class_scores, ious, num_gt, iou_threshold))
+            scores.append(class_scores)
+        matched, scores = np.concatenate(matched), np.concatenate(scores)
+        if scores.size == 0:
+            return {"threshold": 1.0, "precision": 0.0, "recall": 0.0, "f1": 0.0}
+        order = np.argsort(-scores, kind="stable")
+        tp = np.cumsum(matched[order], dtype=np.float64)
+        kept = np.arange(1, scores.size + 1, dtype=np.float64)
+        f1 = 2 * tp / (kept + max(total_gt, 1))
+        best = int(np.argmax(f1))
+        return {"threshold": float(scores[order][best]), "precision": float(tp[best] / kept[best]),
+                "recall": float(tp[best] / max(total_gt, 1)), "f1": float(f1[best])}
+
     def _class_inputs(self, c: int):
         """Detections of class c over all scenes: scene [D], scores [D], IoU rows, gt count per scene."""
         scenes, scores, ious, num_gt = [], [], [], []
