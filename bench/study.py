@@ -134,16 +134,14 @@ def main_verdict(runs: dict, num_seeds: int) -> str:
 
 def learning_curve(args, out) -> str:
     """mAP@0.25 (val / unusual) at every evaluation during training, per method, mean over the
-    seeds whose run has that step (from each run's eval.jsonl)."""
-    import json
+    seeds whose run has that step (from each run's eval.jsonl; `bench/learning_curve.py` draws it)."""
+    from dashboards.curves import eval_history
 
     curves = {}
     for method, name in MAIN_CONFIGS:
         by_step = {}
         for seed in args.seeds:
-            path = out / f"{name}_s{seed}" / "eval.jsonl"
-            for line in path.read_text().splitlines() if path.is_file() else []:
-                record = json.loads(line)
+            for record in eval_history(out / f"{name}_s{seed}"):
                 by_step.setdefault(record["step"], []).append(record["results"])
         curves[method] = by_step
     steps = sorted(set().union(*(c.keys() for c in curves.values())))

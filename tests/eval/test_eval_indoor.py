@@ -93,6 +93,20 @@ def test_score_order_matters():
     assert evaluate([scene(det, [0.1, 0.9], [0, 0], gt, [0])])["AP@0.25"]["chair"] == pytest.approx(1.0)
 
 
+def test_operating_point_is_the_threshold_of_best_f1():
+    # 3 gt over two classes and scenes; by score: TP, TP, FP, FP, FP, TP
+    # F1 after k kept = 2 TP / (k + 3): .5, .8, .67, .57, .5, .67 -> keep 2, threshold 0.8
+    first = scene([box(0), box(40), box(60)], [0.9, 0.7, 0.5], [0, 0, 1], [box(0)], [0])
+    second = scene([box(5), box(80), box(10)], [0.8, 0.6, 0.1], [1, 1, 2], [box(5), box(10)], [1, 2])
+    ev = IndoorEvaluator(CLASSES)
+    ev.update(*zip(first, second))
+    point = ev.operating_point(0.25)
+    assert point == {"threshold": 0.8, "precision": 1.0, "recall": pytest.approx(2 / 3), "f1": pytest.approx(0.8)}
+    nothing = IndoorEvaluator(CLASSES)
+    nothing.update(*zip(scene([], [], [], [box(0)], [0])))
+    assert nothing.operating_point()["threshold"] == 1.0  # no detection: keep none
+
+
 def test_injected_iou_function_is_used():
     calls = []
 

@@ -101,7 +101,7 @@ def test_monitor_records_metrics_boxes_eval_and_workers(tmp_path):
     assert r"/eval/t1/0/AP\@0.25/table" not in rows  # undefined AP: no point
     assert "/config/t1/0" not in rows  # no config published: the queryable stays silent
     table = rows["/eval/t1/0/table"][0]["TextDocument:text"][0]
-    assert "chair" in table and "0.75" in table and "| - |" in table
+    assert "| chair | 75.0 |" in table and "| table | - |" in table and "| **mAP** | 50.0 |" in table
     workers = texts(rows, "/workers")
     for r in (0, 1):
         assert f"t1 rank {r} joined" in workers
@@ -109,6 +109,13 @@ def test_monitor_records_metrics_boxes_eval_and_workers(tmp_path):
     assert any("/tmp/ckpt_4.pt" in t for t in workers)
     skipped = texts(rows, "/monitor/log")
     assert len(skipped) == 2 and all("eon/t1/0/" in t for t in skipped)
+    # every event is on the step timeline, the workers' and the monitor's own lines too
+    for chunk in RrdReader(str(rrd)).stream():
+        if not chunk.is_static:
+            assert None not in chunk.to_record_batch().column("step").to_pylist(), chunk.entity_path
+    at = {t: row["step"] for row in rows["/workers"] for t in row["TextLog:text"]}
+    assert at["t1 rank 0 joined"] == 0 and at["t1 rank 1 checkpoint /tmp/ckpt_4.pt (step 4)"] == 4
+    assert at["t1 rank 0 left (last step 4)"] == 4
     assert RrdReader(str(rrd)).blueprints(), "the dashboard blueprint is in the recording"
 
 
