@@ -82,23 +82,27 @@ def training_overview(
     if total:
         rows.append(metric_plot(total[0], streams))
         shares.append(2)
-    if terms:
-        rows.append(rrb.Grid(*(metric_plot(n, streams) for n in terms), grid_columns=4, name="loss terms"))
-        shares.append(1.2 * math.ceil(len(terms) / 4))
+    if terms:  # at most 4 columns, and rows as full as they can be (9 terms: 3 x 3)
+        grid_rows = math.ceil(len(terms) / 4)
+        plots = [metric_plot(n, streams) for n in terms]
+        rows.append(rrb.Grid(*plots, grid_columns=math.ceil(len(terms) / grid_rows), name="loss terms"))
+        shares.append(1.1 * grid_rows)
     if others:
         plots = [metric_plot(n, streams, axis_top(metric_max.get(n, 0.0))) for n in others]
         rows.append(rrb.Horizontal(*plots, name="learning rate, throughput, other"))
         shares.append(1.5)
+    # the lines are in step order and say their step where it matters; the narrow time columns
+    # would only show "#1..."
     columns = rrb.TextLogColumns(
-        timeline_columns=[rrb.encodings.TimelineColumn("step"), rrb.encodings.TimelineColumn("wall_time", visible=False)],
+        timeline_columns=[rrb.encodings.TimelineColumn(t, visible=False) for t in ("step", "wall_time")],
         text_log_columns=["LogLevel", "Body"],
     )  # fmt: skip
     logs = rrb.Horizontal(
         rrb.TextLogView(origin=f"/{WORKERS_LOG}", name="workers", columns=columns),
-        rrb.TextLogView(origin=f"/{MONITOR_LOG}", name="monitor", columns=columns),
-        column_shares=[3, 2],
+        rrb.TextLogView(origin=f"/{MONITOR_LOG}", name="monitor (skipped messages)", columns=columns),
+        column_shares=[2, 1],
     )
-    return rrb.Vertical(*rows, logs, row_shares=[*shares, 1.3], name="Training")
+    return rrb.Vertical(*rows, logs, row_shares=[*shares, 1.8], name="Training")
 
 
 def eval_plots(eval_names: Iterable[str], streams: Sequence[Stream]) -> list[rrb.TimeSeriesView]:
@@ -128,8 +132,8 @@ def detection_view(streams: Sequence[Stream] = (), eval_names: Iterable[str] = (
     curves = eval_plots(eval_names, streams) or [rrb.TimeSeriesView(origin="/eval", contents=[], name="mAP per split")]
     return rrb.Horizontal(
         rrb.Tabs(*scenes),
-        rrb.Vertical(rrb.Tabs(*tables), *curves, row_shares=[3, *[2] * len(curves)]),
-        column_shares=[3, 2],
+        rrb.Vertical(rrb.Tabs(*tables), rrb.Horizontal(*curves), row_shares=[3, 2]),
+        column_shares=[1, 1],
         name="Detection",
     )
 

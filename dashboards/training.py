@@ -24,6 +24,7 @@ from collections.abc import Mapping
 import rerun as rr
 
 WORKERS_LOG = "workers"
+SERIES_COLORS = [(90, 170, 255), (255, 150, 60), (120, 210, 120), (230, 100, 200)]  # eval curves, by split
 MONITOR_LOG = "monitor/log"
 
 
@@ -56,10 +57,8 @@ def log_metrics(
         rec.log(metric_entity(run, rank, name), rr.Scalars(value))
 
 
-def _cell(value: float | None, percent: bool = False) -> str:
-    if value is None:
-        return "-"
-    return f"{100 * value:.1f}" if percent else f"{value:.4g}"
+def _cell(value: float | None, digits: str = ".4g") -> str:
+    return "-" if value is None else format(value, digits)
 
 
 def _summary_key(column: str, stat: str) -> str:
@@ -69,9 +68,10 @@ def _summary_key(column: str, stat: str) -> str:
 
 
 def eval_table(results: Mapping) -> str:
-    """Markdown, in percent: one row per class, one column per per-class result (e.g.
-    "val/AP@0.25"), then a row of each column's mean (mAP) and recall (AR) where the results have
-    them ("val/mAP@0.25", "val/AR@0.25"); other flat results follow as a two-column table."""
+    """Markdown: one row per class, one column per per-class result (e.g. "val/AP@0.25"), then a
+    row of each column's mean (mAP) and recall (AR) where the results have them ("val/mAP@0.25",
+    "val/AR@0.25"), values as the evaluator gives them (3 decimals); other flat results follow as a
+    two-column table."""
     nested = {k: v for k, v in results.items() if isinstance(v, Mapping)}
     flat = {k: v for k, v in results.items() if not isinstance(v, Mapping)}
     lines = []
@@ -81,11 +81,11 @@ def eval_table(results: Mapping) -> str:
         lines.append("| class | " + " | ".join(columns) + " |")
         lines.append("|---" + "|--:" * len(columns) + "|")
         for cls in classes:
-            lines.append(f"| {cls} | " + " | ".join(_cell(nested[c].get(cls), True) for c in columns) + " |")
+            lines.append(f"| {cls} | " + " | ".join(_cell(nested[c].get(cls), ".3f") for c in columns) + " |")
         for stat in ("mAP", "AR"):
             keys = [_summary_key(c, stat) for c in columns]
             if any(k in flat for k in keys):
-                lines.append(f"| **{stat}** | " + " | ".join(_cell(flat.pop(k, None), True) for k in keys) + " |")
+                lines.append(f"| **{stat}** | " + " | ".join(_cell(flat.pop(k, None), ".3f") for k in keys) + " |")
         lines.append("")
     if flat:
         lines += ["| metric | value |", "|---|---|"]
@@ -100,17 +100,21 @@ def series_name(run: str, rank: int, name: str) -> str:
 
 
 def log_eval(rec: rr.RecordingStream, run: str, rank: int, step: int, results: Mapping) -> None:
-    """Eval results at ``step``: scalars (None skipped; each flat one named by `series_name`) and
-    a markdown table (`eval_table`)."""
+    """Eval results at ``step``: scalars (None skipped; each flat one named by `series_name`, its
+    colour by its place among the results: val and unusual differ) and a markdown table (`eval_table`)."""
     rec.set_time("step", sequence=step)
+    flat = [name for name, value in results.items() if not isinstance(value, Mapping)]
+    splits = list(dict.fromkeys(name.rpartition("/")[0] for name in flat))
+    for name in flat:
+        color = SERIES_COLORS[splits.index(name.rpartition("/")[0]) % len(SERIES_COLORS)]
+        series = rr.SeriesLines(names=series_name(run, rank, name), colors=color, widths=2.0)
+        rec.log(eval_entity(run, rank, name), series, static=True)
     for name, value in results.items():
-        if not isinstance(value, Mapping):
-            rec.log(eval_entity(run, rank, name), rr.SeriesLines(names=series_name(run, rank, name)), static=True)
         leaves = value.items() if isinstance(value, Mapping) else [("", value)]
         for cls, v in leaves:
             if v is not None:
                 rec.log(entity("eval", run, rank, name, cls), rr.Scalars(v))
-    text = f"### {run} rank {rank}, step {step}: AP (percent)\n\n" + eval_table(results)
+    text = f"**{run} rank {rank}, step {step}**\n\n" + eval_table(results)
     rec.log(eval_entity(run, rank, "table"), rr.TextDocument(text, media_type="text/markdown"))
 
 

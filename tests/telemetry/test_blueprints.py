@@ -76,9 +76,9 @@ def test_eval_table_has_classes_as_rows():
     results = {"val/mAP@0.25": 0.5, "val/AR@0.25": 0.75, "val/AP@0.25": {"chair": 0.5, "table": None},
                "unusual/mAP@0.25": 0.25, "unusual/AP@0.25": {"chair": 0.25, "table": 0.125}, "AR@0.25": None}
     lines = training.eval_table(results).splitlines()
-    assert lines[0] == "| class | val/AP@0.25 | unusual/AP@0.25 |"  # percent, a column per split
-    assert lines[2] == "| chair | 50.0 | 25.0 |"
-    assert lines[3] == "| table | - | 12.5 |"
-    assert lines[4] == "| **mAP** | 50.0 | 25.0 |"
-    assert lines[5] == "| **AR** | 75.0 | - |"
+    assert lines[0] == "| class | val/AP@0.25 | unusual/AP@0.25 |"  # a column per split
+    assert lines[2] == "| chair | 0.500 | 0.250 |"
+    assert lines[3] == "| table | - | 0.125 |"
+    assert lines[4] == "| **mAP** | 0.500 | 0.250 |"
+    assert lines[5] == "| **AR** | 0.750 | - |"
     assert lines[6:] == ["", "| metric | value |", "|---|---|", "| AR@0.25 | - |"]  # fits no column

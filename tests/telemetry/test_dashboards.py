@@ -198,7 +198,9 @@ def test_detection_tab_has_map_per_split_and_a_table_with_classes_as_rows(traini
     (curves,) = [v for v in tab if v["kind"] == "TimeSeries"]
     assert curves["contents"] == [r"+ /eval/r/0/unusual/mAP\@0.25", r"+ /eval/r/0/val/mAP\@0.25"]  # 2 lines
     rows = read_rrd(training_rrd)
-    assert rows[r"/eval/r/0/val/mAP\@0.25"][0]["SeriesLines:names"] == ["val (r/0)"]  # legend: the split
+    series = {e: next(r for r in rows[rf"/eval/r/0/{e}/mAP\@0.25"] if r.get("SeriesLines:names")) for e in ("val", "unusual")}
+    assert series["val"]["SeriesLines:names"] == ["val (r/0)"]  # legend: the split
+    assert series["val"]["SeriesLines:colors"] != series["unusual"]["SeriesLines:colors"]
     assert [r["Scalars:scalars"] for r in rows[r"/eval/r/0/val/mAP\@0.25"] if "Scalars:scalars" in r] == \
         [[0.05], [0.1]]
     (table,) = [v for v in tab if v["kind"] == "TextDocument"]

@@ -101,7 +101,7 @@ def test_monitor_records_metrics_boxes_eval_and_workers(tmp_path):
     assert r"/eval/t1/0/AP\@0.25/table" not in rows  # undefined AP: no point
     assert "/config/t1/0" not in rows  # no config published: the queryable stays silent
     table = rows["/eval/t1/0/table"][0]["TextDocument:text"][0]
-    assert "| chair | 75.0 |" in table and "| table | - |" in table and "| **mAP** | 50.0 |" in table
+    assert "| chair | 0.750 |" in table and "| table | - |" in table and "| **mAP** | 0.500 |" in table
     workers = texts(rows, "/workers")
     for r in (0, 1):
         assert f"t1 rank {r} joined" in workers
