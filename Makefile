@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench clean
+.PHONY: install demo test bench screenshots clean
 
 $(STAMP): pyproject.toml
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -24,6 +24,11 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/pip install --quiet -e '.[test,bench]'
 	$(VENV)/bin/python bench/performance.py
+
+# the README's pictures (docs/*.png) from runs/demo (`make demo`) and a short training, rendered by
+# the rerun viewer headless; needs Xvfb and a Vulkan driver (Debian: xvfb mesa-vulkan-drivers)
+screenshots: $(STAMP)
+	$(VENV)/bin/python bench/screenshots.py
 
 clean:
 	rm -rf $(VENV) runs

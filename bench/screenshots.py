@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import subprocess
 import sys
 import threading
@@ -58,11 +59,10 @@ def training_recording(work: Path, rrd: Path):
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run_dir = work / "training"
-    if run_dir.exists():
-        subprocess.run(["rm", "-rf", str(run_dir)], check=True)
+    shutil.rmtree(run_dir, ignore_errors=True)  # a fresh run, not a resumed one
     name, overrides = TRAINING
     command = [sys.executable, "-m", "eon.cli", "train", name, *overrides, "telemetry.run=screenshots",
-               f"telemetry.connect=[{endpoint}]", "--out", str(run_dir)]
+               f"telemetry.connect=[{endpoint}]", "--out", os.path.relpath(run_dir, REPO)]  # shown in the log
     monitor = Monitor(listen=[endpoint], save_path=rrd)
     monitor.start()
     thread = threading.Thread(target=monitor.run)

@@ -156,7 +156,10 @@ def learning_curve(args, out) -> str:
                 cells.append(mean_std([r[split]["mAP@0.25"] for r in results if split in r]) if results else "-")
         rows.append(cells)
     header = ["step", *(f"{m} {split}" for split in ("val", "unusual") for m, _ in MAIN_CONFIGS)]
-    return f"Learning curve (mAP@0.25, percent, during training):\n\n{table(header, rows)}"
+    runs = out.resolve().relative_to(REPO) if out.resolve().is_relative_to(REPO) else out
+    picture = ("![val and unusual mAP@0.25 vs training step, VoteNet and EON-VoteNet](learning_curve.png)\n\n"
+               f"(drawn from the runs' eval files by `python bench/learning_curve.py --runs {runs}`)")
+    return f"Learning curve (mAP@0.25, percent, during training):\n\n{table(header, rows)}\n\n{picture}"
 
 
 def section_contract(args, out) -> str:

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 import rerun as rr
 
-POINT_GREY = (120, 120, 120)
+POINT_GREY = (110, 110, 110)
 TRUTH_COLOR = (235, 235, 235)  # ground truth next to predictions: white, thin
 TRUTH_LINE, PRED_LINE = 1.0, 2.5  # box line widths, UI points
 
@@ -42,8 +42,9 @@ def class_annotation_context(class_names: Sequence[str]) -> rr.AnnotationContext
 
 
 def boxes3d(boxes, labels, class_names: Sequence[str], scores=None, **style) -> rr.Boxes3D:
-    """rr.Boxes3D of boxes [K,7] in class colours, labelled with the class names of ``labels`` [K]
-    (and ``scores`` [K]: "name score"); ``style``: more rr.Boxes3D fields (colors, radii, ...)."""
+    """rr.Boxes3D of boxes [K,7] in class colours (faces lightly filled), labelled with the class
+    names of ``labels`` [K] (and ``scores`` [K]: "name score"); ``style``: rr.Boxes3D fields to
+    set or override (colors, radii, fill_mode, ...)."""
     boxes = np.asarray(boxes, dtype=np.float32).reshape(-1, 7)
     labels = np.asarray(labels, dtype=np.int64).reshape(-1)
     names = [class_names[i] if 0 <= i < len(class_names) else str(i) for i in labels]
@@ -55,14 +56,14 @@ def boxes3d(boxes, labels, class_names: Sequence[str], scores=None, **style) -> 
         rotation_axis_angles=[rr.RotationAxisAngle(axis=[0.0, 0.0, 1.0], radians=float(y)) for y in boxes[:, 6]],
         class_ids=labels,
         labels=names,
-        **({"radii": rr.Radius.ui_points(PRED_LINE)} | style),
+        **({"radii": rr.Radius.ui_points(PRED_LINE), "fill_mode": "TransparentFillMajorWireframe"} | style),
     )
 
 
 def truth_boxes3d(boxes, labels, class_names: Sequence[str]) -> rr.Boxes3D:
     """Ground truth to compare predictions with: thin white wireframes, class names only on hover."""
     return boxes3d(boxes, labels, class_names, colors=TRUTH_COLOR, radii=rr.Radius.ui_points(TRUTH_LINE),
-                   show_labels=False)
+                   fill_mode="MajorWireframe", show_labels=False)
 
 
 def log_scene(
@@ -93,7 +94,7 @@ def log_scene(
         colors = np.asarray(point_colors)
         if colors.dtype.kind == "f":
             colors = (np.clip(colors, 0.0, 1.0) * 255).round().astype(np.uint8)
-    rec.log(f"{entity}/points", rr.Points3D(points, colors=colors[:, :3], radii=rr.Radius.ui_points(2.0)))
+    rec.log(f"{entity}/points", rr.Points3D(points, colors=colors[:, :3], radii=rr.Radius.ui_points(1.5)))
     if gt_boxes is not None:
         style = boxes3d if pred_boxes is None else truth_boxes3d
         rec.log(f"{entity}/gt", style(gt_boxes, gt_labels, class_names))
@@ -108,4 +109,4 @@ def overview_eye(points) -> tuple[np.ndarray, np.ndarray]:
     low, high = points.min(axis=0), points.max(axis=0)
     target = (low + high) / 2
     extent = float(np.linalg.norm(high - low))
-    return target + extent * np.array([-0.25, -0.75, 0.75]), target
+    return target + extent * np.array([-0.2, -0.62, 0.62]), target

@@ -67,7 +67,7 @@ def start_xvfb(width: int, height: int) -> tuple[subprocess.Popen, str]:
     return proc, f":{number}"
 
 
-def render(rrd, png, blueprint=None, size: tuple[int, int] = (1400, 800), colors: int = 96,
+def render(rrd, png, blueprint=None, size: tuple[int, int] = (1400, 800), colors: int = 128,
            timeout: float = 240.0) -> Path:
     """Open ``rrd`` (and ``blueprint``, an .rbl) in the viewer, save what it shows to ``png``:
     ``size`` logical pixels, reduced to a palette of ``colors`` (small files, crisp text)."""
@@ -101,7 +101,7 @@ def render(rrd, png, blueprint=None, size: tuple[int, int] = (1400, 800), colors
             if not raw.exists():
                 raise RuntimeError(f"the viewer saved no picture of {rrd} (exit {viewer.returncode}): {log[-1500:]}")
             image = Image.open(raw).convert("RGB").resize(size, Image.LANCZOS)
-            image.quantize(colors, dither=Image.Dither.NONE).save(png, optimize=True)
+            image.quantize(colors, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE).save(png, optimize=True)
     finally:
         _stop(xvfb)
     return png

@@ -146,7 +146,7 @@ def _equivariance_lines(detectors: dict, configs: dict) -> str:
     return "\n".join(lines)
 
 
-TUNING_ROOMS = 8  # validation rooms after the one shown, on which each model's score threshold is chosen
+DEMO_ROOMS = 9  # validation rooms the demo's recording chooses its thresholds and its room from
 
 
 @torch.no_grad()
@@ -154,7 +154,9 @@ def write_recording(path: Path, detectors: dict, config, score_threshold: float 
     """One validation room in a .rrd file with its blueprint: a 3D view per model, side by side and
     from the same camera, each with the ground truth (white wireframes) and the detections that
     model would keep (class colours, "class score" labels): those scoring at least
-    ``score_threshold``, by default the model's own operating point (`operating_threshold`)."""
+    ``score_threshold``, by default the model's best-F1 threshold over the first DEMO_ROOMS
+    validation rooms (`operating_threshold`). The room is the first of those in which every model
+    keeps a detection (room 0 if there is none)."""
     import rerun as rr
 
     from dashboards.blueprints import DEMO, demo_blueprint, demo_pred_entity
@@ -162,46 +164,42 @@ def write_recording(path: Path, detectors: dict, config, score_threshold: float 
     from eon.data.collate import collate_scenes
 
     dataset = eval_datasets(config)["val"]
-    scene = dataset[0]
-    batch = collate_scenes([scene], config.data.max_objects)
     names = list(class_names(config.data))
-    points = scene["points"].numpy()
-    gt_mask = batch["gt", "mask"][0]
-    detections, titles = {}, {}
-    for method, detector in detectors.items():
-        threshold = operating_threshold(detector, dataset, config) if score_threshold is None else score_threshold
-        out = detector(batch.clone())
-        keep = out["detection", "mask"][0] & (out["detection", "scores"][0] >= threshold)
-        detections[method] = [out["detection", key][0][keep].numpy() for key in ("boxes", "labels", "scores")]
-        titles[method] = f"{method}: {int(keep.sum())} detections scoring >= {threshold:.2f}"
+    batch = collate_scenes([dataset[i] for i in range(min(len(dataset), DEMO_ROOMS))], config.data.max_objects)
+    outputs = {method: detector(batch.clone()) for method, detector in detectors.items()}
+    thresholds = {m: operating_threshold(out, names) if score_threshold is None else score_threshold
+                  for m, out in outputs.items()}  # fmt: skip
+    kept = {m: out["detection", "mask"] & (out["detection", "scores"] >= thresholds[m]) for m, out in outputs.items()}
+    room = next((b for b in range(batch.batch_size[0]) if all(k[b].any() for k in kept.values())), 0)
+    points = batch["points"][room].numpy()
+    titles = {m: f"{m}: {int(k[room].sum())} detections scoring >= {thresholds[m]:.2f}" for m, k in kept.items()}
     path.parent.mkdir(parents=True, exist_ok=True)
     recording = rr.RecordingStream("eon_demo")
     recording.save(str(path), default_blueprint=demo_blueprint(list(detectors), overview_eye(points), titles))
     recording.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     log_scene(recording, DEMO, points, names)
-    gt_boxes, gt_labels = batch["gt", "boxes"][0][gt_mask].numpy(), batch["gt", "labels"][0][gt_mask].numpy()
+    gt_mask = batch["gt", "mask"][room]
+    gt_boxes, gt_labels = batch["gt", "boxes"][room][gt_mask].numpy(), batch["gt", "labels"][room][gt_mask].numpy()
     recording.log(f"{DEMO}/gt", truth_boxes3d(gt_boxes, gt_labels, names), static=True)
-    for method, (boxes, labels, scores) in detections.items():
+    for method, out in outputs.items():
+        boxes, labels, scores = (out["detection", key][room][kept[method][room]].numpy() for key in ("boxes", "labels", "scores"))
         recording.log(demo_pred_entity(method), boxes3d(boxes, labels, names, scores), static=True)
-    kept = ("at least the score in its title" if score_threshold is None else f"at least {score_threshold:g}")
+    how = (f"at least {score_threshold:g}" if score_threshold is not None else
+           f"at least the score in its title, its best-F1 threshold (IoU 0.25) over the first {DEMO_ROOMS} validation rooms")
     legend = (f"**White wireframes**: the ground truth ({len(gt_boxes)} objects). **Coloured boxes**: the detections "
-              f"of the model named above the view, coloured by class and labelled *class score*: those scoring {kept}"
-              + (f" (the model's best-F1 threshold at IoU 0.25 on {TUNING_ROOMS} other validation rooms)"
-                 if score_threshold is None else "") + ". One validation room, the same camera in every view.")
+              f"of the model named above the view, coloured by class and labelled *class score*, scoring {how}. "
+              f"Validation room {room}: the first in which every model keeps a detection. The same camera in every view.")
     recording.log(f"{DEMO}/legend", rr.TextDocument(legend, media_type="text/markdown"), static=True)
     recording.flush()
     recording.disconnect()
     return path
 
 
-@torch.no_grad()
-def operating_threshold(detector, dataset, config) -> float:
-    """The score threshold of best F1 (IoU 0.25, classes pooled) on the validation rooms 1..TUNING_ROOMS
-    (room 0 is the one the recording shows)."""
-    from eon.data.collate import collate_scenes
+def operating_threshold(output, names) -> float:
+    """The score threshold of best F1 (IoU 0.25, classes pooled) of a detector's ``output`` batch
+    (with its ground truth)."""
     from eon.eval.indoor import IndoorEvaluator
 
-    scenes = [dataset[i] for i in range(1, min(len(dataset), TUNING_ROOMS + 1))] or [dataset[0]]
-    evaluator = IndoorEvaluator(class_names(config.data))
-    evaluator.update_batch(detector(collate_scenes(scenes, config.data.max_objects)))
+    evaluator = IndoorEvaluator(names)
+    evaluator.update_batch(output)
     return evaluator.operating_point(0.25)["threshold"]

@@ -143,7 +143,7 @@ def test_demo_keeps_each_models_best_f1_detections_by_default(tmp_path):
     rrd = write_recording(tmp_path / "d.rrd", {"VoteNet": detector}, config)
     (view,) = [v for v in views(rrd) if v["kind"] == "3D"]
     threshold = float(view["name"].rsplit(">= ", 1)[1])
-    assert threshold in (0.9, 0.6, 0.2)  # one of its scores: the one of best F1 on rooms 1..2
+    assert threshold in (0.9, 0.6, 0.2)  # one of its scores: the one of best F1 over the rooms
     kept = [label for label in read_rrd(rrd)["/demo/VoteNet/pred"][0]["Boxes3D:labels"]]
     assert kept == [f"{n} {s:.2f}" for n, s in zip(("chair", "table", "cabinet"), (0.9, 0.6, 0.2)) if s >= threshold]
 
