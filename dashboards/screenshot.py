@@ -110,10 +110,10 @@ def render(rrd, png, blueprint=None, size: tuple[int, int] = (1400, 800), colors
 def colourful_fraction(png, box: tuple[float, float, float, float] = (0, 0, 1, 1)) -> float:
     """The fraction of pixels in ``box`` (left, top, right, bottom, as fractions of the picture)
     that are saturated colours (the viewer's own interface is grey): 0 for a blank view."""
+    import numpy as np
     from PIL import Image
 
     image = Image.open(png).convert("HSV")
     w, h = image.size
-    image = image.crop((int(box[0] * w), int(box[1] * h), int(box[2] * w), int(box[3] * h)))
-    pixels = list(image.getdata())
-    return sum(1 for _, s, v in pixels if s > 100 and v > 100) / max(len(pixels), 1)
+    hsv = np.asarray(image.crop((int(box[0] * w), int(box[1] * h), int(box[2] * w), int(box[3] * h))))
+    return float(((hsv[..., 1] > 100) & (hsv[..., 2] > 100)).mean()) if hsv.size else 0.0
