@@ -134,16 +134,14 @@ def main_verdict(runs: dict, num_seeds: int) -> str:
 
 def learning_curve(args, out) -> str:
     """mAP@0.25 (val / unusual) at every evaluation during training, per method, mean over the
-    seeds whose run has that step (from each run's eval.jsonl)."""
-    import json
+    seeds whose run has that step (from each run's eval.jsonl; `bench/learning_curve.py` draws it)."""
+    from dashboards.curves import eval_history
 
     curves = {}
     for method, name in MAIN_CONFIGS:
         by_step = {}
         for seed in args.seeds:
-            path = out / f"{name}_s{seed}" / "eval.jsonl"
-            for line in path.read_text().splitlines() if path.is_file() else []:
-                record = json.loads(line)
+            for record in eval_history(out / f"{name}_s{seed}"):
                 by_step.setdefault(record["step"], []).append(record["results"])
         curves[method] = by_step
     steps = sorted(set().union(*(c.keys() for c in curves.values())))
@@ -158,7 +156,10 @@ def learning_curve(args, out) -> str:
                 cells.append(mean_std([r[split]["mAP@0.25"] for r in results if split in r]) if results else "-")
         rows.append(cells)
     header = ["step", *(f"{m} {split}" for split in ("val", "unusual") for m, _ in MAIN_CONFIGS)]
-    return f"Learning curve (mAP@0.25, percent, during training):\n\n{table(header, rows)}"
+    runs = out.resolve().relative_to(REPO) if out.resolve().is_relative_to(REPO) else out
+    picture = ("![val and unusual mAP@0.25 vs training step, VoteNet and EON-VoteNet](learning_curve.png)\n\n"
+               f"(drawn from the runs' eval files by `python bench/learning_curve.py --runs {runs}`)")
+    return f"Learning curve (mAP@0.25, percent, during training):\n\n{table(header, rows)}\n\n{picture}"
 
 
 def section_contract(args, out) -> str:

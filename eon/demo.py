@@ -146,32 +146,60 @@ def _equivariance_lines(detectors: dict, configs: dict) -> str:
     return "\n".join(lines)
 
 
+DEMO_ROOMS = 9  # validation rooms the demo's recording chooses its thresholds and its room from
+
+
 @torch.no_grad()
-def write_recording(path: Path, detectors: dict, config) -> Path:
-    """One validation room: points, ground truth and each model's detections, in a .rrd file."""
+def write_recording(path: Path, detectors: dict, config, score_threshold: float | None = None) -> Path:
+    """One validation room in a .rrd file with its blueprint: a 3D view per model, side by side and
+    from the same camera, each with the ground truth (white wireframes) and the detections that
+    model would keep (class colours, "class score" labels): those scoring at least
+    ``score_threshold``, by default the model's best-F1 threshold over the first DEMO_ROOMS
+    validation rooms (`operating_threshold`). The room is the first of those in which every model
+    keeps a detection (room 0 if there is none)."""
     import rerun as rr
 
-    from dashboards.scene import log_scene
+    from dashboards.blueprints import DEMO, demo_blueprint, demo_pred_entity
+    from dashboards.scene import boxes3d, log_scene, overview_eye, truth_boxes3d
     from eon.data.collate import collate_scenes
 
     dataset = eval_datasets(config)["val"]
-    scene = dataset[0]
-    batch = collate_scenes([scene], config.data.max_objects)
     names = list(class_names(config.data))
+    batch = collate_scenes([dataset[i] for i in range(min(len(dataset), DEMO_ROOMS))], config.data.max_objects)
+    outputs = {method: detector(batch.clone()) for method, detector in detectors.items()}
+    thresholds = {m: operating_threshold(out, names) if score_threshold is None else score_threshold
+                  for m, out in outputs.items()}  # fmt: skip
+    kept = {m: out["detection", "mask"] & (out["detection", "scores"] >= thresholds[m]) for m, out in outputs.items()}
+    room = next((b for b in range(batch.batch_size[0]) if all(k[b].any() for k in kept.values())), 0)
+    points = batch["points"][room].numpy()
+    titles = {m: f"{m}: {int(k[room].sum())} detections scoring >= {thresholds[m]:.2f}" for m, k in kept.items()}
     path.parent.mkdir(parents=True, exist_ok=True)
     recording = rr.RecordingStream("eon_demo")
-    recording.save(str(path))
+    recording.save(str(path), default_blueprint=demo_blueprint(list(detectors), overview_eye(points), titles))
     recording.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    gt_mask = batch["gt", "mask"][0]
-    for method, detector in detectors.items():
-        out = detector(batch.clone())
-        keep = out["detection", "mask"][0] & (out["detection", "scores"][0] > 0.3)
-        log_scene(
-            recording, f"demo/{method}", scene["points"].numpy(), names,
-            gt_boxes=batch["gt", "boxes"][0][gt_mask].numpy(), gt_labels=batch["gt", "labels"][0][gt_mask].numpy(),
-            pred_boxes=out["detection", "boxes"][0][keep].numpy(), pred_labels=out["detection", "labels"][0][keep].numpy(),
-            pred_scores=out["detection", "scores"][0][keep].numpy(),
-        )
+    log_scene(recording, DEMO, points, names)
+    gt_mask = batch["gt", "mask"][room]
+    gt_boxes, gt_labels = batch["gt", "boxes"][room][gt_mask].numpy(), batch["gt", "labels"][room][gt_mask].numpy()
+    recording.log(f"{DEMO}/gt", truth_boxes3d(gt_boxes, gt_labels, names), static=True)
+    for method, out in outputs.items():
+        boxes, labels, scores = (out["detection", key][room][kept[method][room]].numpy() for key in ("boxes", "labels", "scores"))
+        recording.log(demo_pred_entity(method), boxes3d(boxes, labels, names, scores), static=True)
+    how = (f"at least {score_threshold:g}" if score_threshold is not None else
+           f"at least the score in its title, its best-F1 threshold (IoU 0.25) over the first {DEMO_ROOMS} validation rooms")
+    legend = (f"**White wireframes**: the ground truth ({len(gt_boxes)} objects). **Coloured boxes**: the detections "
+              f"of the model named above the view, coloured by class and labelled *class score*, scoring {how}. "
+              f"Validation room {room}: the first in which every model keeps a detection. The same camera in every view.")
+    recording.log(f"{DEMO}/legend", rr.TextDocument(legend, media_type="text/markdown"), static=True)
     recording.flush()
     recording.disconnect()
     return path
+
+
+def operating_threshold(output, names) -> float:
+    """The score threshold of best F1 (IoU 0.25, classes pooled) of a detector's ``output`` batch
+    (with its ground truth)."""
+    from eon.eval.indoor import IndoorEvaluator
+
+    evaluator = IndoorEvaluator(names)
+    evaluator.update_batch(output)
+    return evaluator.operating_point(0.25)["threshold"]
