@@ -55,9 +55,10 @@ def run_demo(out_dir: str | Path = "runs/demo", quick: bool = False) -> dict:
     report.append(_targets_line(results))
     steps = {m: load_checkpoint(out_dir / n / "checkpoints" / "last.pt")["step"] for m, n in DEMO_CONFIGS.items()}
     report.append(
-        f"budget: {steps['EON-VoteNet']} optimizer steps each (batch {configs['EON-VoteNet'].train.batch_size}), about 10 "
-        "minutes of training on 2 CPU cores; both detectors are still early on their learning curves here, so mAP is low - "
-        "docs/results.md has longer budgets.")
+        f"budget: {steps['EON-VoteNet']} optimizer steps each (batch {configs['EON-VoteNet'].train.batch_size}, "
+        f"{configs['EON-VoteNet'].data.num_points} points per room), under 10 minutes of training on 2 CPU cores; both "
+        "detectors are still early on their learning curves (VoteNet's climbs more slowly) - docs/results.md has "
+        "longer budgets.")
     report.append(_equivariance_lines(detectors, configs))
     text = "\n".join(report)
     print(text)
