@@ -59,16 +59,21 @@ def probability(text: str) -> float:
 
 # Output flags of each command: files it writes, and folders it writes into. They are checked
 # before any work starts, so a bad path is one line at once, not a traceback after an hour.
+# (`eon predict` on a folder writes one file per scene: its file flags name folders then.)
 OUTPUT_FILES = {"eval": ("out",), "predict": ("out", "rrd", "ply"), "show": ("out",)}
-OUTPUT_DIRS = {"train": ("out",), "launch": ("out",), "demo": ("out",), "prepare": ("out",), "predict": ("label_2",)}
+OUTPUT_DIRS = {"train": ("out",), "launch": ("out",), "demo": ("out",), "prepare": ("out",),
+               "predict": ("label_2", "labels"), "example-data": ("out",)}
 
 
 def check_output_paths(args) -> None:
     """ValueError naming the flag when an output cannot be written where asked: a file flag that
     names a directory, a folder flag that names a file, a path under a file, or an existing
     folder above it that is not writable."""
-    for kind, table in (("file", OUTPUT_FILES), ("directory", OUTPUT_DIRS)):
-        for name in table.get(args.command, ()):
+    files, dirs = OUTPUT_FILES.get(args.command, ()), OUTPUT_DIRS.get(args.command, ())
+    if args.command == "predict" and Path(args.input).is_dir():
+        files, dirs = (), files + dirs
+    for kind, names in (("file", files), ("directory", dirs)):
+        for name in names:
             value = getattr(args, name, None)
             if value is None:
                 continue
@@ -132,6 +137,10 @@ def cmd_train(args) -> int:
 def cmd_eval(args) -> int:
     from eon.pipeline import evaluate, eval_datasets, format_results, load_detector, write_json
 
+    if args.predictions or args.labels:
+        return eval_folders(args)
+    if args.config is None or args.checkpoint is None:
+        raise ValueError("give a config and --checkpoint (a model), or --predictions DIR --labels DIR (files)")
     config = _experiment(args)
     detector = load_detector(config, args.checkpoint, device=args.device)
     results = {}
@@ -139,6 +148,27 @@ def cmd_eval(args) -> int:
         results[split] = evaluate(detector, dataset, config, max_scenes=args.max_scenes)
         print(f"{config.name} on {config.data.dataset}/{split} ({len(dataset)} scenes)")
         print(format_results(results[split], config))
+    if args.out:
+        write_json(args.out, results)
+        print(f"wrote {args.out}")
+    return 0
+
+
+def eval_folders(args) -> int:
+    """`eon eval --predictions DIR --labels DIR`: score label files, no model involved."""
+    from eon.data.custom import evaluate_label_folders
+    from eon.eval.indoor import format_table
+    from eon.pipeline import write_json
+
+    if not (args.predictions and args.labels):
+        raise ValueError("--predictions DIR and --labels DIR go together (the folders of <scene>.txt to compare)")
+    if args.config is not None or args.checkpoint is not None or args.overrides:
+        raise ValueError("--predictions/--labels evaluate files: give no config, overrides or --checkpoint with them")
+    results, scenes, unpredicted = evaluate_label_folders(args.predictions, args.labels, args.classes, args.up_axis)
+    names = list(results["AP@0.25"])  # class names, in the classes file's order
+    print(f"{args.predictions} against {args.labels} ({len(scenes)} scenes"
+          + (f"; {len(unpredicted)} labelled scenes have no predictions and are left out)" if unpredicted else ")"))
+    print(format_table(results, names, "predictions"))
     if args.out:
         write_json(args.out, results)
         print(f"wrote {args.out}")
@@ -160,12 +190,26 @@ def cmd_verify(args) -> int:
 
 
 def cmd_predict(args) -> int:
-    from eon.predict import predict_file
+    from eon.predict import predict_file, predict_folder
 
+    if Path(args.input).is_dir():
+        if args.calib is not None:
+            raise ValueError("--calib is one frame's calibration; for a folder of scans, --label-2 finds each "
+                             "frame's calib/<frame>.txt beside the velodyne folder")
+        done, failed = predict_folder(
+            args.checkpoint, args.input, out=args.out, config=args.config, rrd=args.rrd, ply=args.ply,
+            overrides=args.overrides, score_threshold=args.score_threshold, num_features=args.features,
+            label_2=args.label_2, labels=args.labels)
+        for reason in failed.values():
+            print(f"eon predict: error: {reason}", file=sys.stderr)
+        written = [f"--{name.replace('_', '-')} {getattr(args, name)}" for name in ("labels", "out", "ply", "rrd", "label_2")
+                   if getattr(args, name) is not None]
+        print(f"predicted {len(done)} scenes ({len(failed)} failed); wrote {', '.join(written)}")
+        return 1 if failed else 0
     _refuse_overwriting_inputs(args, ("out", "rrd", "ply"), ("input", "checkpoint", "config", "calib"))
     predict_file(args.checkpoint, args.input, out=args.out, config=args.config, rrd=args.rrd, ply=args.ply,
                  overrides=args.overrides, score_threshold=args.score_threshold, num_features=args.features,
-                 calib=args.calib, label_2=args.label_2)
+                 calib=args.calib, label_2=args.label_2, labels=args.labels)
     return 0
 
 
@@ -182,6 +226,24 @@ def cmd_prepare(args) -> int:
     report = prepare_scannet(args.scans, args.scan2cad, args.out, splits_dir=args.splits)
     print(report)
     return 0 if not getattr(report, "failed", None) else 1
+
+
+def cmd_prepare_custom(args) -> int:
+    from eon.data.custom import prepare_custom
+
+    report = prepare_custom(args.points, args.labels, args.out, classes_file=args.classes, splits_dir=args.splits,
+                            up_axis=args.up_axis, units=args.units, bin_features=args.features)
+    print(report)
+    return 1 if report.problems else 0
+
+
+def cmd_example_data(args) -> int:
+    from eon.data.custom import write_example_dataset
+
+    out = write_example_dataset(args.out, args.scenes, up_axis=args.up_axis, units=args.units, formats=args.format)
+    print(f"wrote {args.scenes} procedural rooms in the custom layout to {out} "
+          f"(classes.txt, points/, labels/, train.txt, val.txt; {args.up_axis} up, {args.units})")
+    return 0
 
 
 def cmd_show(args) -> int:
@@ -232,8 +294,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=positive_int, default=None, help="stop after this many optimizer steps")
     p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("eval", help="evaluate a checkpoint (mAP@0.25/0.5)")
-    config_args(p, "required")
+    p = sub.add_parser("eval", help="evaluate a checkpoint, or a folder of predictions (mAP@0.25/0.5)")
+    p.add_argument("config", nargs="?", default=None,
+                   help="a config file or the name of a shipped config (`eon configs`); not with --predictions")
+    p.add_argument("overrides", nargs="*", help="key=value overrides, e.g. data.root=prepared")
+    p.add_argument("--checkpoint", default=None, help="the weights to evaluate (with a config)")
+    p.add_argument("--predictions", default=None,
+                   help="instead of a model: a folder of <scene>.txt predictions (CLASS CX CY CZ DX DY DZ YAW SCORE)")
+    p.add_argument("--labels", default=None, help="with --predictions: the folder of <scene>.txt labels")
+    p.add_argument("--classes", default=None, help="with --predictions: classes file (default: classes.txt "
+                   "beside the labels folder)")
+    p.add_argument("--up-axis", dest="up_axis", choices=("z", "y"), default="z",
+                   help="with --predictions: the files' up axis (default z)")
     p.add_argument("--out", help="write the metrics JSON here")
     p.add_argument("--max-scenes", type=positive_int, default=None)
     p.add_argument("--device", default="cpu")
@@ -246,8 +318,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tolerance", type=nonnegative_float, default=1e-4)
     p.set_defaults(func=cmd_verify)
 
-    p = sub.add_parser("predict", help="detect objects in a point cloud file")
-    p.add_argument("input", help=".ply/.pcd (open3d), .bin (float32 Nx(3+F)) or .npy point cloud")
+    p = sub.add_parser("predict", help="detect objects in a point cloud file, or a folder of them")
+    p.add_argument("input", help=".ply/.pcd (open3d), .bin (float32 Nx(3+F)), .npy/.npz, .las/.laz point cloud, "
+                   "or a folder of them (then --out/--ply/--rrd name folders: one file per scene)")
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--config", default=None, help="config (default: the one stored with the checkpoint)")
     p.add_argument("--out", default=None, help="boxes JSON (default: print)")
@@ -260,6 +333,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="outdoor: the frame's KITTI calib file (crops the scan to the camera's view)")
     p.add_argument("--label-2", dest="label_2", default=None,
                    help="outdoor: also write <input stem>.txt in KITTI label_2 format into this folder")
+    p.add_argument("--labels", default=None,
+                   help="also write <input stem>.txt into this folder in the label format of your own data "
+                        "(CLASS CX CY CZ DX DY DZ YAW SCORE, the input's frame): edit it, train on it, "
+                        "or score it with `eon eval --predictions`")
     p.add_argument("overrides", nargs="*", help="key=value config overrides")
     p.set_defaults(func=cmd_predict)
 
@@ -276,6 +353,30 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", required=True)
     q.add_argument("--splits", default=None, help="splits folder (default: the shipped metadata)")
     q.set_defaults(func=cmd_prepare)
+    q = prep.add_parser("custom", help="your own point clouds + box labels -> checked per-scene cache "
+                        "(layout: README 'Your own data', docs/custom_data.md)")
+    q.add_argument("--points", required=True, help="folder of <scene>.ply/.pcd/.npy/.npz/.bin/.las/.laz")
+    q.add_argument("--labels", required=True, help="folder of <scene>.txt: CLASS CX CY CZ DX DY DZ YAW per line")
+    q.add_argument("--out", required=True, help="the prepared folder (data.root of the custom_* configs)")
+    q.add_argument("--classes", default=None, help="classes file: NAME [none|2-fold|4-fold|round] per line "
+                   "(default: classes.txt beside the labels folder)")
+    q.add_argument("--splits", default=None, help="folder with train.txt/val.txt/test.txt (default: beside the "
+                   "labels folder; without them every fifth scene is held out for val)")
+    q.add_argument("--up-axis", dest="up_axis", choices=("z", "y"), default="z",
+                   help="the files' up axis (default z; y-up files are turned to z up)")
+    q.add_argument("--units", choices=("m", "cm", "mm"), default="m", help="the files' units (default m)")
+    q.add_argument("--features", type=nonnegative_int, default=1,
+                   help="feature columns after x,y,z in .bin files (default 1: x y z intensity)")
+    q.set_defaults(func=cmd_prepare_custom)
+
+    p = sub.add_parser("example-data", help="write procedural rooms in the layout of your own data (a template)")
+    p.add_argument("--out", required=True, help="dataset folder to write (classes.txt, points/, labels/, ...)")
+    p.add_argument("--scenes", type=positive_int, default=10)
+    p.add_argument("--up-axis", dest="up_axis", choices=("z", "y"), default="z")
+    p.add_argument("--units", choices=("m", "cm", "mm"), default="m")
+    p.add_argument("--format", nargs="+", default=[".ply"], metavar="EXT",
+                   help="cloud file format(s), used in turn: .ply .pcd .npy .npz .bin .las .laz (default .ply)")
+    p.set_defaults(func=cmd_example_data)
 
     p = sub.add_parser("show", help="write a rerun recording of a dataset scene with its boxes")
     p.add_argument("dataset", help="dataset folder or info file, or 'procedural'")

@@ -65,6 +65,33 @@ OUTDOOR_DATASETS = ("procedural_street", "kitti")
 
 
 @dataclass
+class CustomDataConfig:
+    """Your own data: what `eon prepare custom` wrote to ``<data.root>/dataset.json`` (eon.data.custom).
+
+    Left empty (``classes: []``, as in the shipped custom_* configs), it is read from that file
+    when the experiment is loaded, and ``model.num_classes`` is set to the number of classes; the
+    filled-in values are stored with every checkpoint, so `eon predict` needs no data folder.
+    classes: names in label order. mean_sizes: [C,3] mean box (length, width, height) in metres.
+    up_axis, units, bin_features: how the point-cloud files are read (the cache is z up, metres;
+    `eon predict` converts its inputs into that frame and its results back the same way).
+    """
+
+    classes: tuple[str, ...] = ()
+    mean_sizes: tuple[tuple[float, float, float], ...] = ()
+    up_axis: Literal["z", "y"] = "z"
+    units: Literal["m", "cm", "mm"] = "m"
+    bin_features: int = 1  # feature columns after x, y, z in a .bin file
+
+    def __post_init__(self):
+        if len(self.mean_sizes) != len(self.classes):
+            raise ValueError(f"data.custom: {len(self.classes)} classes but {len(self.mean_sizes)} mean sizes")
+        if any(not (math.isfinite(v) and v > 0) for row in self.mean_sizes for v in row):
+            raise ValueError(f"data.custom.mean_sizes must be finite and > 0, got {self.mean_sizes}")
+        if self.bin_features < 0:
+            raise ValueError(f"data.custom.bin_features must be >= 0, got {self.bin_features}")
+
+
+@dataclass
 class AugmentConfig:
     """Training-time transforms (VoteNet's, plus the paper's ObjAug). Angles in degrees."""
 
@@ -87,17 +114,20 @@ class DataConfig:
 
     dataset: ``procedural`` (embedded default), ``scannet_scan2cad`` (``root`` = the folder written
     by ``eon prepare scannet``), ``sunrgbd`` (``root`` = VoteNet's preprocessed folder),
-    ``scannet18`` (``root`` = an mmdet3d info .pkl; axis-aligned boxes).
+    ``scannet18`` (``root`` = an mmdet3d info .pkl; axis-aligned boxes), ``custom`` (your own
+    data: ``root`` = the folder written by ``eon prepare custom``; see `CustomDataConfig`).
     eval_splits: procedural ``val`` and/or ``unusual`` (orientations unusual for the layout).
     """
 
-    dataset: Literal["procedural", "scannet_scan2cad", "sunrgbd", "scannet18", "procedural_street", "kitti"] = "procedural"
+    dataset: Literal["procedural", "scannet_scan2cad", "sunrgbd", "scannet18", "procedural_street", "kitti",
+                     "custom"] = "procedural"
     root: str | None = None
     num_points: int = 40000
     max_objects: int = 64
     use_color: bool = False
     procedural: ProceduralDataConfig = field(default_factory=ProceduralDataConfig)
     street: StreetDataConfig = field(default_factory=StreetDataConfig)
+    custom: CustomDataConfig = field(default_factory=CustomDataConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     eval_splits: tuple[str, ...] = ("val",)
 
@@ -142,11 +172,50 @@ class ExperimentConfig:
     telemetry: TelemetryConfig = field(default_factory=lambda: TelemetryConfig(enabled=False))
 
     def __post_init__(self):
+        if self.data.dataset == "custom":
+            _resolve_custom(self)
         if self.model.input_features != self.data.feature_channels:
             raise ValueError(
                 f"model.input_features={self.model.input_features} but the data gives "
                 f"{self.data.feature_channels} feature channel(s) (height{' + RGB' if self.data.use_color else ''})"
             )
+
+
+def _resolve_custom(config: ExperimentConfig) -> None:
+    """Fill ``data.custom`` from ``<data.root>/dataset.json`` (when empty and the file exists)
+    and set ``model.num_classes`` to its number of classes; options the config sets must agree
+    with how the folder was prepared."""
+    from eon.data.custom import INFO_FILE, read_dataset_info
+
+    custom = config.data.custom
+    if custom.classes:
+        if config.model.num_classes != len(custom.classes):
+            raise ValueError(f"model.num_classes={config.model.num_classes} but data.custom.classes has "
+                             f"{len(custom.classes)} classes")
+        return
+    if not (Path(config.data.root) / INFO_FILE).is_file():
+        return  # not prepared yet: class_names / build_dataset say so when they are needed
+    info = read_dataset_info(config.data.root)
+    for name, flag in (("up_axis", "--up-axis"), ("units", "--units"), ("bin_features", "--features")):
+        given = getattr(custom, name)
+        if given != getattr(CustomDataConfig, name) and given != info[name]:
+            raise ValueError(f"data.custom.{name}={given!r} but {config.data.root} was prepared with {info[name]!r} "
+                             f"(prepare it again with {flag} {given}, or drop the setting)")
+    config.data.custom = CustomDataConfig(
+        classes=tuple(info["classes"]), mean_sizes=tuple(tuple(float(v) for v in row) for row in info["mean_sizes"]),
+        up_axis=info["up_axis"], units=info["units"], bin_features=int(info["bin_features"]),
+    )
+    config.model.num_classes = len(info["classes"])
+
+
+def custom_data(data: DataConfig) -> CustomDataConfig:
+    """``data.custom`` filled in (see `CustomDataConfig`); ValueError when ``data.root`` is not prepared."""
+    if not data.custom.classes:
+        from eon.data.custom import read_dataset_info
+
+        read_dataset_info(data.root)  # raises: no dataset.json there
+        raise ValueError(f"{data.root} was prepared after this config was loaded; load the config again")
+    return data.custom
 
 
 def resolve_config_path(name_or_path: str | Path) -> Path:
@@ -230,6 +299,8 @@ def shipped_configs() -> list[Path]:
 
 
 def class_names(data: DataConfig) -> tuple[str, ...]:
+    if data.dataset == "custom":
+        return custom_data(data).classes
     if data.dataset in OUTDOOR_DATASETS:
         from eon.data.kitti import KITTI_CLASSES
 
@@ -315,6 +386,14 @@ def build_dataset(data: DataConfig, split: str, train: bool):
         from eon.data.scan2cad import ScanNetScan2CAD
 
         return _Transformed(ScanNetScan2CAD(data.root, split), transform)
+    if data.dataset == "custom":
+        from eon.data.custom import CustomDataset
+
+        scenes = CustomDataset(data.root, split, num_features=3 if data.use_color else None)
+        if scenes.classes != custom_data(data).classes:
+            raise ValueError(f"{data.root} holds classes {', '.join(scenes.classes)}, but this experiment (or "
+                             f"checkpoint) was made for {', '.join(data.custom.classes)}")
+        return _Transformed(scenes, transform)
     if data.dataset == "sunrgbd":
         from eon.data.sunrgbd import SunRGBDVoteNet
 
@@ -358,6 +437,8 @@ def mean_sizes(data: DataConfig) -> torch.Tensor:
         from eon.data.classes import PROCEDURAL_MEAN_SIZES
 
         return PROCEDURAL_MEAN_SIZES.clone()
+    if data.dataset == "custom":
+        return torch.tensor(custom_data(data).mean_sizes, dtype=torch.float32)
     if data.dataset in OUTDOOR_DATASETS:  # OpenPCDet's KITTI anchors: Car, Pedestrian, Cyclist (l, w, h)
         return torch.tensor([[3.9, 1.6, 1.56], [0.8, 0.6, 1.73], [1.76, 0.6, 1.73]])
     if data.dataset == "scannet_scan2cad":

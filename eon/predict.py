@@ -1,4 +1,4 @@
-"""`eon predict`: detect objects in one point-cloud file with a trained checkpoint.
+"""`eon predict`: detect objects in a point-cloud file, or a folder of them, with a trained checkpoint.
 
 The experiment config comes from the checkpoint (the trainer stores it under ``"config"``)
 unless one is given. The cloud goes through the experiment's evaluation transform (resample to
@@ -9,7 +9,12 @@ and the detections scoring at least ``score_threshold`` are written as JSON::
      "boxes": [{"center": [x, y, z], "size": [dx, dy, dz], "yaw": a, "label": name, "score": s}, ...]}
 
 sorted by descending score. Boxes are in the frame of the input file, which the detector takes to
-be the scene frame (z up, metres; DESIGN.md).
+be the scene frame (z up, metres; DESIGN.md). A model trained on your own data (`eon.data.custom`)
+knows its files' up axis and units: it converts the cloud into the scene frame and writes boxes
+back in the file's frame (``"frame": "input file (y up, mm)"``, say); ``labels=`` also writes them
+in the custom label format (``CLASS CX CY CZ DX DY DZ YAW SCORE`` per line), which `eon eval
+--predictions` scores and `eon prepare custom` takes back as labels. `predict_folder` does every
+cloud of a folder, writing one file per scene.
 
 Outdoor models (KITTI / procedural streets) read a LiDAR scan in its own frame (x forward, y left,
 z up; ``"frame": "lidar (x forward, y left, z up)"``) with one intensity column (``--features 1``
@@ -21,6 +26,7 @@ results file (camera-frame boxes, 2D boxes and alpha from the calib).
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +34,14 @@ import torch
 
 from eon.config import apply_overrides
 from eon.data.collate import collate_scenes
+from eon.data.custom import (
+    PREDICTIONS_HEADER,
+    boxes_from_scene,
+    points_from_scene,
+    points_to_scene,
+    scale_problem,
+    write_labels,
+)
 from eon.data.kitti import fov_mask, read_calib
 from eon.data.pointcloud_io import read_point_cloud, write_box_wireframes_ply
 from eon.data.schema import make_scene
@@ -115,25 +129,89 @@ def detections_json(input_path, detections: dict, names, frame: str = FRAME) -> 
 
 
 def predict_file(checkpoint, input, out=None, config=None, rrd=None, ply=None, overrides=(),
-                 score_threshold: float = 0.3, num_features: int | None = None, calib=None, label_2=None) -> dict:
+                 score_threshold: float = 0.3, num_features: int | None = None, calib=None, label_2=None,
+                 labels=None) -> dict:
     """Run `predict` on the cloud file ``input`` and write the JSON to ``out`` (or print it).
 
     ``rrd``: also write a rerun recording of the cloud and the boxes; ``ply``: also write the box
-    wireframes. ``num_features``: the F of a ``.bin`` file (rows of 3 + F float32); default 3
-    (RGB) for a colour model, 1 (intensity) for an outdoor model, else 0. Outdoor models only:
+    wireframes; ``labels``: a folder to write ``<input stem>.txt`` into, in the label format of
+    `eon.data.custom` (with a SCORE column; it can be edited and used as labels). ``num_features``:
+    the F of a ``.bin`` file (rows of 3 + F float32); default 3 (RGB) for a colour model, 1
+    (intensity) for an outdoor model, ``data.custom.bin_features`` for a custom-data model, else 0.
+    A model trained on your own data (``data.dataset: custom``) reads the cloud in its files' up
+    axis and units and writes every output but the recording in them too. Outdoor models only:
     ``calib``, the frame's KITTI calib file (crops the scan to the camera's view); ``label_2``, a
     folder to write ``<input stem>.txt`` in KITTI label_2 format (needs ``calib``, or a KITTI
     layout where ``../calib/<stem>.txt`` sits beside the velodyne folder). Returns the JSON document.
     """
+    experiment, detector = load_predictor(checkpoint, config, overrides, calib, label_2)
+    return _predict_one(experiment, detector, input, out, rrd, ply, labels, score_threshold, num_features,
+                        calib, label_2, checkpoint)
+
+
+def predict_folder(checkpoint, folder, out=None, config=None, rrd=None, ply=None, overrides=(),
+                   score_threshold: float = 0.3, num_features: int | None = None, label_2=None, labels=None,
+                   progress: bool = True) -> tuple[dict[str, dict], dict[str, str]]:
+    """`predict_file` on every point-cloud file of ``folder`` (sorted; files of other kinds are
+    skipped), loading the model once. ``out``, ``rrd``, ``ply``, ``labels``, ``label_2`` name
+    folders that get ``<scene>.json`` / ``.rrd`` / ``.ply`` / ``.txt`` / ``.txt``. A file that
+    cannot be read is reported and the others go on. Returns ({scene: JSON document},
+    {file: reason it failed}); progress goes to stderr.
+    """
+    from eon.data.custom import list_clouds
+    from eon.data.prepare import progress_line
+
+    clouds, problems = list_clouds(folder, other_files=False)
+    if problems:
+        raise ValueError(problems[0])
+    if not clouds:
+        raise ValueError(f"{folder}: no point cloud files")
+    if not any(v is not None for v in (out, rrd, ply, labels, label_2)):
+        raise ValueError(f"{folder}: predicting on a folder writes one file per scene; give --labels DIR "
+                         "(or --out, --ply, --rrd folders)")
+    experiment, detector = load_predictor(checkpoint, config, overrides, None, label_2)
+    done, failed = {}, {}
+    for i, (scene, path) in enumerate(clouds.items()):
+        if progress:
+            progress_line("predict", i + 1, len(clouds), path.name)
+        outputs = [None if folder_ is None else Path(folder_) / f"{scene}{suffix}"
+                   for folder_, suffix in ((out, ".json"), (rrd, ".rrd"), (ply, ".ply"))]
+        try:
+            done[scene] = _predict_one(experiment, detector, path, *outputs, labels, score_threshold, num_features,
+                                       None, label_2, checkpoint)
+        except ValueError as err:
+            failed[str(path)] = str(err)
+    return done, failed
+
+
+def load_predictor(checkpoint, config=None, overrides=(), calib=None, label_2=None):
+    """(experiment config, detector in eval mode) of a checkpoint (see `resolve_config`)."""
     state = load_checkpoint(checkpoint, map_location="cpu")
     experiment = resolve_config(state, checkpoint, config, overrides)
     del state
-    outdoor = experiment.data.dataset in OUTDOOR_DATASETS
-    if not outdoor and (calib is not None or label_2 is not None):
+    if experiment.data.dataset not in OUTDOOR_DATASETS and (calib is not None or label_2 is not None):
         raise ValueError(f"--calib and --label-2 are for outdoor (KITTI) models; {experiment.name!r} is an indoor one")
+    return experiment, load_detector(experiment, checkpoint)
+
+
+def _predict_one(experiment, detector, input, out, rrd, ply, labels, score_threshold, num_features, calib,
+                 label_2, checkpoint) -> dict:
+    outdoor = experiment.data.dataset in OUTDOOR_DATASETS
+    custom = experiment.data.custom if experiment.data.dataset == "custom" else None
+    label_file = Path(labels) / f"{Path(input).stem}.txt" if labels is not None else None
+    if label_file is not None:
+        _refuse_overwriting_labels(label_file)
     if num_features is None:
-        num_features = 3 if experiment.data.use_color else (1 if outdoor else 0)
+        num_features = 3 if experiment.data.use_color else (1 if outdoor else custom.bin_features if custom else 0)
     points, features = read_point_cloud(input, num_features=num_features)
+    if custom is not None:
+        points = points_to_scene(points, custom.up_axis, custom.units)
+    if not outdoor:
+        reason = scale_problem(points)
+        if reason:
+            read_as = f"read as {custom.units}, {custom.up_axis} up" if custom else "taken as metres"
+            print(f"warning: {input}: {reason} ({read_as}): is it in other units than the model's training data?",
+                  file=sys.stderr)
     if label_2 is not None and calib is None:
         calib = _calib_beside(input)
     kitti_calib = read_calib(calib) if calib is not None else None
@@ -142,13 +220,22 @@ def predict_file(checkpoint, input, out=None, config=None, rrd=None, ply=None, o
         if not inside.any():
             raise ValueError(f"{input}: no point projects into the camera image of calib {calib}")
         points, features = points[inside], (features[inside] if features is not None else None)
-    detector = load_detector(experiment, checkpoint)
     names = class_names(experiment.data)
     detections = predict(detector, experiment, points, features, score_threshold, source=str(input))
-    result = detections_json(input, detections, names, LIDAR_FRAME if outdoor else FRAME)
+    frame, in_file_frame = (LIDAR_FRAME if outdoor else FRAME), detections
+    if custom is not None:
+        frame = f"input file ({custom.up_axis} up, {custom.units})"
+        in_file_frame = dict(detections, boxes=torch.from_numpy(
+            boxes_from_scene(detections["boxes"].numpy(), custom.up_axis, custom.units)).float())
+    result = detections_json(input, in_file_frame, names, frame)
     if label_2 is not None:
         result["label_2"] = str(write_detections_label_2(Path(label_2) / f"{Path(input).stem}.txt", detections,
                                                          names, kitti_calib))
+    if label_file is not None:
+        header = (f"{PREDICTIONS_HEADER[2:]} CLASS CX CY CZ DX DY DZ YAW SCORE; frame: {frame}; "
+                  f"input {input}; checkpoint {checkpoint}")
+        result["labels"] = str(write_labels(label_file, in_file_frame["boxes"], detections["labels"], names,
+                                            detections["scores"], header=header))
     text = json.dumps(result, indent=2)
     if out is None:
         print(text)
@@ -156,10 +243,21 @@ def predict_file(checkpoint, input, out=None, config=None, rrd=None, ply=None, o
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(text + "\n")
     if ply is not None:
-        write_box_wireframes_ply(ply, detections["boxes"], detections["labels"], names)
+        to_file = None if custom is None else (lambda xyz: points_from_scene(xyz, custom.up_axis, custom.units))
+        write_box_wireframes_ply(ply, detections["boxes"], detections["labels"], names, corners_to=to_file)
     if rrd is not None:
         write_recording(rrd, points, features, detections, names)
     return result
+
+
+def _refuse_overwriting_labels(path: Path) -> None:
+    """ValueError when ``path`` exists and was not written by `eon predict` (ground truth, say)."""
+    if path.exists():
+        with open(path, encoding="utf-8", errors="replace") as f:
+            first = f.readline()
+        if not first.startswith(PREDICTIONS_HEADER):
+            raise ValueError(f"{path} exists and was not written by eon predict (labels?): refusing to overwrite "
+                             "it; give --labels another folder")
 
 
 def _calib_beside(input) -> Path:

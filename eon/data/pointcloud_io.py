@@ -7,6 +7,8 @@
 | ``.ply``, ``.pcd`` | read with open3d | RGB in [0,1] when the file has colours |
 | ``.bin`` | raw little-endian float32, N x (3 + F), no header (KITTI velodyne style) | the F columns |
 | ``.npy`` | a numpy array [N, >=3] | the columns after x, y, z |
+| ``.npz`` | a numpy archive: its array ``points`` [N, >=3], or its only array | the columns after x, y, z |
+| ``.las``, ``.laz`` | ASPRS LiDAR, read with laspy (``pip install 'eon[las]'``: laspy + lazrs) | RGB in [0,1] when the point format has colours |
 
 Points are in whatever frame the file uses; the detector expects the scene frame (z up, metres).
 `write_box_wireframes_ply` writes boxes as a PLY line set (8 corners, 12 edges per box) that
@@ -23,7 +25,7 @@ import torch
 
 from eon.geometry.boxes import box_corners, validate_boxes
 
-EXTENSIONS = (".ply", ".pcd", ".bin", ".npy")
+EXTENSIONS = (".ply", ".pcd", ".bin", ".npy", ".npz", ".las", ".laz")
 
 # The 12 edges of a box as pairs of corner indices (corner order of eon.geometry.boxes:
 # 0-3 bottom face counter-clockwise, 4-7 the top face above them).
@@ -75,6 +77,8 @@ def read_point_cloud(path, num_features: int = 0) -> tuple[np.ndarray, np.ndarra
         points, features = _read_open3d(path)
     elif suffix == ".bin":
         points, features = _read_bin(path, num_features)
+    elif suffix in (".las", ".laz"):
+        points, features = _read_las(path)
     else:
         points, features = _read_npy(path)
     if points.shape[0] == 0:
@@ -106,12 +110,42 @@ def _read_bin(path: Path, num_features: int) -> tuple[np.ndarray, np.ndarray | N
 
 
 def _read_npy(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
-    data = load_numpy(path, ".npy")
+    """A ``.npy`` array, or the ``points`` (else only) array of a ``.npz`` archive: [N, 3 + F]."""
+    if path.suffix.lower() == ".npz":
+        with load_numpy(path, ".npz") as archive:
+            names = archive.files
+            if "points" not in names and len(names) != 1:
+                raise ValueError(f"{path}: a .npz cloud needs an array named 'points' or a single array, "
+                                 f"got {', '.join(names) or 'none'}")
+            try:
+                data = archive["points" if "points" in names else names[0]]
+            except ValueError as err:  # an object (pickled) array, a damaged member
+                raise ValueError(f"{path}: cannot read its array ({err})") from None
+    else:
+        data = load_numpy(path, ".npy")
     if data.ndim != 2 or data.shape[1] < 3 or not np.issubdtype(data.dtype, np.number):
         raise ValueError(f"{path}: expected a numeric array of shape [N, >=3], got {data.dtype} {list(data.shape)}")
     data = data.astype(np.float32)
     features = np.ascontiguousarray(data[:, 3:]) if data.shape[1] > 3 else None
     return np.ascontiguousarray(data[:, :3]), features
+
+
+def _read_las(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    try:
+        import laspy
+    except ImportError:
+        raise ValueError(f"{path}: reading .las/.laz needs laspy (pip install 'eon[las]', or laspy lazrs)") from None
+    try:
+        las = laspy.read(path)
+    except Exception as err:  # noqa: BLE001 - LaspyException, missing LAZ backend, truncated file, ...
+        raise ValueError(f"{path}: cannot read as {path.suffix} ({type(err).__name__}: {err})") from None
+    points = np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)], 1).astype(np.float32)
+    features = None
+    if {"red", "green", "blue"} <= set(las.point_format.dimension_names):
+        rgb = np.stack([np.asarray(las.red), np.asarray(las.green), np.asarray(las.blue)], 1).astype(np.float32)
+        # LAS colours are 16-bit; some writers store 8-bit values in them
+        features = rgb / (255.0 if rgb.size and rgb.max() <= 255 else 65535.0)
+    return points, features
 
 
 def _read_open3d(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
@@ -145,8 +179,11 @@ def _import_open3d():
     return open3d
 
 
-def write_box_wireframes_ply(path, boxes, labels, class_names: Sequence[str]) -> Path:
+def write_box_wireframes_ply(path, boxes, labels, class_names: Sequence[str], corners_to=None) -> Path:
     """Write boxes [K,7] (scene frame) as an ASCII PLY line set; returns the path.
+
+    ``corners_to``: a function [M,3] -> [M,3] taking the corners into the frame to write (the
+    cloud file's own frame, say); default: the scene frame.
 
     Vertices are the 8 corners of each box (box k owns vertices 8k..8k+7), coloured by the class
     ``labels[k]`` (colours of `dashboards.scene.class_colors`, so they match the rerun view);
@@ -162,12 +199,15 @@ def write_box_wireframes_ply(path, boxes, labels, class_names: Sequence[str]) ->
     if len(labels) and (labels.min() < 0 or labels.max() >= len(class_names)):
         raise ValueError(f"{path}: labels must be in [0, {len(class_names) - 1}], got {sorted(set(labels.tolist()))}")
     corners = box_corners(boxes).reshape(-1, 3).numpy()
+    if corners_to is not None:
+        corners = np.asarray(corners_to(corners), dtype=np.float64).reshape(-1, 3)
     colors = np.repeat(_class_colors(len(class_names))[labels], 8, axis=0)
     edges = (np.arange(len(boxes))[:, None, None] * 8 + np.array(BOX_EDGES)[None]).reshape(-1, 2)
     header = [
         "ply",
         "format ascii 1.0",
-        "comment EON box wireframes, scene frame (z up); classes: " + " ".join(class_names),
+        f"comment EON box wireframes, {'scene frame (z up)' if corners_to is None else 'frame of the cloud file'}; "
+        "classes: " + " ".join(class_names),
         f"element vertex {len(corners)}",
         "property float x",
         "property float y",

@@ -80,6 +80,26 @@ def prepare_scene(mesh: Path, entry: dict, class_map: ShapeNetClassMap, annotati
     }
 
 
+def write_cache(path: Path, arrays: dict[str, np.ndarray]) -> Path:
+    """``np.savez`` to a hidden temporary name beside ``path``, then renamed onto it: a killed run
+    leaves the previous file (or none), never a half-written one."""
+    temporary = path.parent / f".{path.stem}.tmp.npz"
+    np.savez(temporary, **arrays)
+    os.replace(temporary, path)
+    return path
+
+
+def progress_line(what: str, done: int, total: int, item: str = "", stream=None) -> None:
+    """One self-overwriting progress line on stderr: ``what [####....] done/total item``; a
+    newline once ``done == total``."""
+    stream = stream or sys.stderr
+    width = 24
+    filled = width * done // max(total, 1)
+    end = "\n" if done >= total else ""
+    print(f"\r{what} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {item}", end=end, file=stream,
+          flush=True)
+
+
 def _readable_cache(path: Path) -> bool:
     """True when a prepared scene file opens and holds its arrays (a truncated one is redone)."""
     try:
@@ -119,7 +139,7 @@ def prepare_scannet(scans_dir, scan2cad_file, out_dir, splits_dir=None, progress
     todo = [s for s in scans if s in annotations]
     for i, scene in enumerate(todo):
         if progress:
-            print(f"\rprepare scannet [{i + 1}/{len(todo)}] {scene}", end="", file=sys.stderr, flush=True)
+            progress_line("prepare scannet", i + 1, len(todo), scene)
         target = out_dir / f"{scene}.npz"
         if target.exists() and _readable_cache(target):
             report.skipped.append(scene)
@@ -129,12 +149,8 @@ def prepare_scannet(scans_dir, scan2cad_file, out_dir, splits_dir=None, progress
         except ValueError as err:
             report.failed[scene] = str(err)
             continue
-        temporary = out_dir / f".{scene}.tmp.npz"
-        np.savez(temporary, **arrays)
-        os.replace(temporary, target)
+        write_cache(target, arrays)
         report.written.append(scene)
-    if progress:
-        print(file=sys.stderr)
 
     for split in SPLITS:
         source = splits_dir / "scan2cad" / f"scannetv2_{split}.txt"

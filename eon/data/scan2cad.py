@@ -215,17 +215,31 @@ def scan2cad_mean_sizes(mean_size_file) -> torch.Tensor:
 CACHE_KEYS = ("points", "colors", "instance", "boxes", "labels", "symmetry")
 
 
-def read_cache(path) -> dict[str, np.ndarray]:
-    """Arrays of one prepared ``<scene>.npz`` (no pickle); ValueError naming the file if broken."""
+def read_cache(path, keys: tuple[str, ...] = CACHE_KEYS) -> dict[str, np.ndarray]:
+    """Arrays ``keys`` of one prepared ``<scene>.npz`` (no pickle); ValueError naming the file if broken."""
     path = Path(path)
     try:
         with load_numpy(path, ".npz") as data:
-            arrays = {key: data[key] for key in CACHE_KEYS}
+            arrays = {key: data[key] for key in keys}
     except KeyError as err:
         raise ValueError(f"{path}: prepared scene is missing array {err}") from None
     except (OSError, ValueError, EOFError) as err:
         raise ValueError(f"{path}: cannot read prepared scene ({err})") from None
     return arrays
+
+
+def prepared_scenes(cache_dir: Path, split: str | None, pattern: str = "*.npz") -> list[str]:
+    """Names of the prepared scenes (``<name>.npz`` matching ``pattern``) in ``cache_dir``: all of
+    them (sorted) for ``split=None``, else those of the ``<split>.txt`` list, in its order."""
+    prepared = sorted(p.stem for p in Path(cache_dir).glob(pattern) if not p.name.startswith("."))
+    if split is None:
+        return prepared
+    list_file = Path(cache_dir) / f"{split}.txt"
+    if not list_file.exists():
+        raise ValueError(f"{list_file}: no split list {split!r} in the prepared folder")
+    wanted = [s.strip() for s in list_file.read_text().splitlines() if s.strip()]
+    available = set(prepared)
+    return [s for s in wanted if s in available]
 
 
 class ScanNetScan2CAD(Dataset):
@@ -242,16 +256,7 @@ class ScanNetScan2CAD(Dataset):
         self.cache_dir = Path(cache_dir)
         if not self.cache_dir.is_dir():
             raise ValueError(f"{self.cache_dir}: prepared ScanNet/Scan2CAD folder does not exist")
-        prepared = sorted(p.stem for p in self.cache_dir.glob("scene*.npz"))
-        if split is None:
-            self.scenes = prepared
-        else:
-            list_file = self.cache_dir / f"{split}.txt"
-            if not list_file.exists():
-                raise ValueError(f"{list_file}: no split list {split!r} in the prepared folder")
-            wanted = [s.strip() for s in list_file.read_text().splitlines() if s.strip()]
-            available = set(prepared)
-            self.scenes = [s for s in wanted if s in available]
+        self.scenes = prepared_scenes(self.cache_dir, split, "scene*.npz")
 
     def __len__(self) -> int:
         return len(self.scenes)

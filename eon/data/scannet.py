@@ -169,19 +169,23 @@ def transform_points(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
     return out.astype(points.dtype)
 
 
-def instance_from_boxes(points, boxes) -> torch.Tensor:
+def instance_from_boxes(points, boxes, chunk: int = 65536) -> torch.Tensor:
     """long [P]: index of the box containing each point, -1 for none.
 
     A point inside several boxes goes to the smallest one (by volume), the more specific object.
+    Points are tested ``chunk`` at a time, so memory stays bounded for clouds of millions of points.
     """
     points, boxes = torch.as_tensor(points, dtype=torch.float32), torch.as_tensor(boxes, dtype=torch.float32)
+    instance = torch.full((points.shape[0],), -1, dtype=torch.long)
     if boxes.shape[0] == 0:
-        return torch.full((points.shape[0],), -1, dtype=torch.long)
-    inside = points_in_boxes(points, boxes)  # [P,K]
+        return instance
     volume = boxes[:, 3:6].prod(-1)
-    cost = torch.where(inside, volume.expand_as(inside), torch.full_like(inside, float("inf"), dtype=volume.dtype))
-    best = cost.argmin(-1)
-    return torch.where(inside.any(-1), best, torch.full_like(best, -1))
+    for start in range(0, points.shape[0], chunk):
+        inside = points_in_boxes(points[start : start + chunk], boxes)  # [chunk,K]
+        cost = torch.where(inside, volume.expand_as(inside), torch.full_like(inside, float("inf"), dtype=volume.dtype))
+        best = cost.argmin(-1)
+        instance[start : start + chunk] = torch.where(inside.any(-1), best, torch.full_like(best, -1))
+    return instance
 
 
 def read_points_bin(path, num_features: int) -> np.ndarray:

@@ -5,6 +5,7 @@
 | path | dataset |
 |---|---|
 | ``procedural`` (the word) | `ProceduralIndoor` val split |
+| folder with ``dataset.json`` | `CustomDataset` (made by ``eon prepare custom``) |
 | folder of ``scene*.npz`` | `ScanNetScan2CAD` (made by ``eon prepare scannet``) |
 | folder with ``velodyne/`` or ``training/velodyne/`` | `KittiDataset` |
 | folder of ``*_pc.npz`` | `SunRGBDVoteNet` |
@@ -34,6 +35,10 @@ def open_dataset(dataset_dir_or_file):
     if not path.exists():
         raise ValueError(f"{path}: no such dataset file or folder")
     if path.is_dir():
+        if (path / "dataset.json").is_file():
+            from eon.data.custom import CustomDataset
+
+            return CustomDataset(path)
         if any(path.glob("scene*.npz")):
             return ScanNetScan2CAD(path)
         if (path / "velodyne").is_dir():
