@@ -57,6 +57,17 @@ def probability(text: str) -> float:
     return value
 
 
+def iou_threshold(text: str) -> float:
+    """argparse type: an IoU threshold in (0, 1)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 1), got {text!r}") from None
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 1), got {text}")
+    return value
+
+
 # Output flags of each command: files it writes, and folders it writes into. They are checked
 # before any work starts, so a bad path is one line at once, not a traceback after an hour.
 # (`eon predict` on a folder writes one file per scene: its file flags name folders then.)
@@ -164,8 +175,9 @@ def eval_folders(args) -> int:
         raise ValueError("--predictions DIR and --labels DIR go together (the folders of <scene>.txt to compare)")
     if args.config is not None or args.checkpoint is not None or args.overrides:
         raise ValueError("--predictions/--labels evaluate files: give no config, overrides or --checkpoint with them")
-    results, scenes, unpredicted = evaluate_label_folders(args.predictions, args.labels, args.classes, args.up_axis)
-    names = list(results["AP@0.25"])  # class names, in the classes file's order
+    results, scenes, unpredicted = evaluate_label_folders(args.predictions, args.labels, args.classes, args.up_axis,
+                                                          args.iou)
+    names = list(results[f"AP@{args.iou[0]:g}"])  # class names, in the classes file's order
     print(f"{args.predictions} against {args.labels} ({len(scenes)} scenes"
           + (f"; {len(unpredicted)} labelled scenes have no predictions and are left out)" if unpredicted else ")"))
     print(format_table(results, names, "predictions"))
@@ -306,6 +318,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "beside the labels folder)")
     p.add_argument("--up-axis", dest="up_axis", choices=("z", "y"), default="z",
                    help="with --predictions: the files' up axis (default z)")
+    p.add_argument("--iou", nargs="+", type=iou_threshold, default=[0.25, 0.5], metavar="T",
+                   help="with --predictions: 3D IoU thresholds (default 0.25 0.5)")
     p.add_argument("--out", help="write the metrics JSON here")
     p.add_argument("--max-scenes", type=positive_int, default=None)
     p.add_argument("--device", default="cpu")

@@ -169,6 +169,9 @@ def predict_folder(checkpoint, folder, out=None, config=None, rrd=None, ply=None
     if not any(v is not None for v in (out, rrd, ply, labels, label_2)):
         raise ValueError(f"{folder}: predicting on a folder writes one file per scene; give --labels DIR "
                          "(or --out, --ply, --rrd folders)")
+    if labels is not None:  # before any work: ground truth in the way stops the run at once
+        for scene in clouds:
+            _refuse_overwriting_labels(Path(labels) / f"{scene}.txt")
     experiment, detector = load_predictor(checkpoint, config, overrides, None, label_2)
     done, failed = {}, {}
     for i, (scene, path) in enumerate(clouds.items()):

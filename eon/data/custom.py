@@ -177,7 +177,7 @@ def write_labels(path, boxes, labels, classes, scores=None, header: str | None =
     lines = [f"# {header}"] if header else []
     for k, (box, label) in enumerate(zip(boxes.tolist(), labels.tolist())):
         line = " ".join([classes[label], *(f"{v:.6f}" for v in box)])
-        lines.append(line if scores is None else f"{line} {float(scores[k]):.6f}")
+        lines.append(line if scores is None else f"{line} {float(scores[k]):.9g}")  # 9 digits: float32 exactly
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n" if lines else "")
     return path
