@@ -228,8 +228,8 @@ def _predict_one(experiment, detector, input, out, rrd, ply, labels, score_thres
     frame, in_file_frame = (LIDAR_FRAME if outdoor else FRAME), detections
     if custom is not None:
         frame = f"input file ({custom.up_axis} up, {custom.units})"
-        in_file_frame = dict(detections, boxes=torch.from_numpy(
-            boxes_from_scene(detections["boxes"].numpy(), custom.up_axis, custom.units)).float())
+        in_file_frame = dict(detections, boxes=boxes_from_scene(detections["boxes"].numpy(), custom.up_axis,
+                                                                custom.units))
     result = detections_json(input, in_file_frame, names, frame)
     if label_2 is not None:
         result["label_2"] = str(write_detections_label_2(Path(label_2) / f"{Path(input).stem}.txt", detections,

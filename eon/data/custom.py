@@ -334,7 +334,8 @@ def prepare_custom(points_dir, labels_dir, out_dir, classes_file=None, splits_di
     points_dir, labels_dir, out_dir = Path(points_dir), Path(labels_dir), Path(out_dir)
     classes_file = Path(classes_file) if classes_file is not None else default_classes_file(labels_dir)
     splits_dir = Path(splits_dir) if splits_dir is not None else labels_dir.resolve().parent
-    _file_to_scene(up_axis), _scale(units)
+    _file_to_scene(up_axis)  # raise at once on an unknown up axis or unit
+    _scale(units)
     if bin_features < 0:
         raise ValueError(f"bin_features must be >= 0, got {bin_features}")
     if not labels_dir.is_dir():
@@ -383,7 +384,7 @@ def prepare_custom(points_dir, labels_dir, out_dir, classes_file=None, splits_di
     prepared = [s for s in scenes if (out_dir / f"{s}.npz").exists()]
     for split, names in splits.items():
         _write_text(out_dir / f"{split}.txt", "".join(f"{n}\n" for n in names))
-        report.splits[split] = sum(1 for n in names if n in set(prepared))
+        report.splits[split] = len(set(names) & set(prepared))
     report.info, report.points_per_object = _dataset_info(out_dir, prepared, classes, symmetry, options)
     _write_text(out_dir / INFO_FILE, json.dumps(report.info, indent=2) + "\n")
     if scale_flags and units == "m":

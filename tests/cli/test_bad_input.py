@@ -29,6 +29,15 @@ Every bad input the suite tries, and where:
 | malformed telemetry messages | skipped, the monitor goes on | telemetry/test_faults.py |
 | malformed KITTI/Scan2CAD/SUN RGB-D files | the file and line named | data/test_real_kitti.py, data/test_real_scan2cad.py, data/test_real_sunrgbd.py |
 | KITTI evaluation frames with missing keys, NaN, degenerate boxes | the frame and key named | eval/test_eval_kitti.py::test_bad_input_raises_clear_errors |
+| your own labels: unknown class (with a suggestion), wrong number of values, not a number, NaN/inf, size <= 0, binary file | one problem per line, `file:line: ...` | data/test_custom.py::test_every_bad_label_line_is_one_problem_naming_file_and_line |
+| `classes.txt`: unknown symmetry word, a class twice, extra words, no classes | `classes.txt:line: ...` | data/test_custom.py::test_classes_file_symmetry_words_and_errors |
+| `prepare custom`: empty or NaN cloud, a box with no points inside, a cloud without labels, labels without a cloud, a split naming no scene, a file that is no cloud | one line each naming file (and line), the scene not written, exit 1 | data/test_custom.py::test_prepare_names_every_problem_by_file_and_line_and_writes_only_good_scenes |
+| `prepare custom` after a bad edit of a prepared scene, a damaged cache file | the good version kept (and said) / redone | data/test_custom.py::test_prepare_restarts_redo_only_changes_and_keep_a_good_scene_over_a_bad_edit |
+| clouds in millimetres prepared as metres | a warning naming the file and `--units mm` | data/test_custom.py::test_millimetres_read_as_metres_are_flagged_and_splits_are_read |
+| damaged `.las`/`.laz` | the file named | data/test_custom.py::test_las_and_laz_clouds_round_trip |
+| `eval --predictions` with a prediction lacking its score, a prediction without a label file | the file and line named | data/test_custom.py::test_evaluating_label_folders |
+| `predict FOLDER --labels` naming the ground-truth labels; a folder with no output flag; `eval` with half of its arguments; `data.custom.units` other than prepared; an unprepared `data.root` | refused before any work, one line, nothing overwritten | cli/test_custom_data.py::test_model_eval_and_bad_inputs_on_the_loop |
+| `prepare custom --out`, `predict --labels`, `predict FOLDER --out`, `example-data --out` naming a file | refused naming the flag | here: test_output_paths_are_checked_before_any_work |
 """
 
 import errno
@@ -60,6 +69,10 @@ def one_error_line(capsys, command: str) -> str:
     (["train", "procedural_votenet", "--out", "{file}/run"], "--out", "is a file, not a directory"),
     (["show", "procedural", "--out", "{dir}"], "--out", "is a directory"),
     (["demo", "--out", "{locked}/demo"], "--out", "is not writable"),
+    (["prepare", "custom", "--points", "p", "--labels", "l", "--out", "{file}"], "--out", "is a file; give a directory"),
+    (["predict", "cloud.npy", "--checkpoint", "x.pt", "--labels", "{file}"], "--labels", "is a file; give a directory"),
+    (["predict", "{dir}", "--checkpoint", "x.pt", "--out", "{file}"], "--out", "is a file; give a directory"),
+    (["example-data", "--out", "{file}/data"], "--out", "is a file, not a directory"),
 ])
 def test_output_paths_are_checked_before_any_work(tmp_path, argv, flag, problem, capsys):
     folder, file, locked = tmp_path / "folder", tmp_path / "file", tmp_path / "locked"

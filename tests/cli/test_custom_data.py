@@ -159,6 +159,11 @@ def test_model_eval_and_bad_inputs_on_the_loop(loop, predictions, capsys):
     assert main(["eval", "custom_votenet", f"data.root={loop['prepared_m']}", *TINY_OVERRIDES,
                  "--checkpoint", str(loop["checkpoint"])]) == 0
     assert "custom_votenet on custom/val (1 scenes)" in capsys.readouterr().out
+    # millimetre files given to a metre model: predicted all the same, with a warning
+    cloud = loop["mm"] / "points" / "room_000.ply"
+    assert main(["predict", str(cloud), "--checkpoint", str(loop["checkpoint"]), "--out", str(loop["run"] / "x.json")]) == 0
+    warning = capsys.readouterr().err
+    assert f"warning: {cloud}: the cloud spans" in warning and "(read as m, z up)" in warning
 
     def one_line(argv) -> str:
         assert main(argv) == 2
