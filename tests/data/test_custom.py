@@ -321,3 +321,27 @@ def test_las_and_laz_clouds_round_trip(tmp_path, suffix):
     (tmp_path / f"bad{suffix}").write_bytes(b"LASF" + b"\0" * 20)
     with pytest.raises(ValueError, match=rf"bad{suffix}: cannot read as {suffix}"):
         read_point_cloud(tmp_path / f"bad{suffix}")
+
+
+def test_the_custom_configs_need_only_data_root(dataset, tmp_path):
+    from eon.config import ConfigError
+    from eon.experiment import build_dataset, build_model, class_names, load_experiment
+
+    root, _ = dataset
+    _prepare(root, tmp_path / "prep", ("up_axis", "z"), ("units", "cm"))
+    for name in ("custom_eon_votenet", "custom_votenet"):
+        config = load_experiment(name, [f"data.root={tmp_path / 'prep'}"])
+        assert config.model.num_classes == 3 and class_names(config.data) == CLASSES
+        assert config.data.custom.units == "cm" and config.data.custom.mean_sizes[1] == pytest.approx(BOXES[1, 3:6] / 100)
+        detector, _ = build_model(config)
+        sizes = [b for n, b in detector.named_buffers() if n.endswith("mean_sizes")][0]
+        np.testing.assert_allclose(sizes.numpy(), [BOXES[0, 3:6] / 100, BOXES[1, 3:6] / 100, [1, 1, 1]], rtol=1e-6)
+    assert len(build_dataset(config.data, "val", train=False)) == 3
+    with pytest.raises(ConfigError, match=r"data.custom.up_axis='y' but .*prep was prepared with 'z' \(prepare it again "
+                                          r"with --up-axis y, or drop the setting\)"):
+        load_experiment("custom_votenet", [f"data.root={tmp_path / 'prep'}", "data.custom.up_axis=y"])
+    with pytest.raises(ConfigError, match="model.num_classes=10 but data.custom.classes has 2 classes"):
+        load_experiment("custom_votenet", ["data.custom.classes=[a,b]", "data.custom.mean_sizes=[[1,1,1],[1,1,1]]"])
+    unprepared = load_experiment("custom_votenet", [f"data.root={root}"])
+    with pytest.raises(ValueError, match=rf"{root}: no dataset.json; is it a folder written by `eon prepare custom`\?"):
+        build_model(unprepared)

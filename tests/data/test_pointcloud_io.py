@@ -153,3 +153,17 @@ def test_importing_the_reader_stays_light():
         "assert not heavy, heavy"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
+
+
+def test_npz_clouds_hold_points_or_a_single_array(tmp_path, cloud):
+    points, colors = cloud
+    data = np.concatenate([points, colors], 1)
+    np.savez(tmp_path / "named.npz", points=data, other=np.zeros(3))
+    np.savez(tmp_path / "single.npz", anything=points)
+    np.savez(tmp_path / "two.npz", a=points, b=points)
+    got, features = read_point_cloud(tmp_path / "named.npz")
+    np.testing.assert_array_equal(got, points)
+    np.testing.assert_array_equal(features, colors)
+    assert read_point_cloud(tmp_path / "single.npz")[1] is None
+    with pytest.raises(ValueError, match=r"two\.npz: a .npz cloud needs an array named 'points' or a single array, got a, b"):
+        read_point_cloud(tmp_path / "two.npz")
