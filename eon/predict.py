@@ -181,7 +181,7 @@ def predict_folder(checkpoint, folder, out=None, config=None, rrd=None, ply=None
                    for folder_, suffix in ((out, ".json"), (rrd, ".rrd"), (ply, ".ply"))]
         try:
             done[scene] = _predict_one(experiment, detector, path, *outputs, labels, score_threshold, num_features,
-                                       None, label_2, checkpoint)
+                                       None, label_2, checkpoint, echo=False)
         except ValueError as err:
             failed[str(path)] = str(err)
     return done, failed
@@ -198,7 +198,9 @@ def load_predictor(checkpoint, config=None, overrides=(), calib=None, label_2=No
 
 
 def _predict_one(experiment, detector, input, out, rrd, ply, labels, score_threshold, num_features, calib,
-                 label_2, checkpoint) -> dict:
+                 label_2, checkpoint, echo: bool = True) -> dict:
+    """Predict on one cloud file and write the outputs asked for; prints the JSON when there is
+    no ``out`` and ``echo``. Returns the JSON document."""
     outdoor = experiment.data.dataset in OUTDOOR_DATASETS
     custom = experiment.data.custom if experiment.data.dataset == "custom" else None
     label_file = Path(labels) / f"{Path(input).stem}.txt" if labels is not None else None
@@ -240,11 +242,11 @@ def _predict_one(experiment, detector, input, out, rrd, ply, labels, score_thres
         result["labels"] = str(write_labels(label_file, in_file_frame["boxes"], detections["labels"], names,
                                             detections["scores"], header=header))
     text = json.dumps(result, indent=2)
-    if out is None:
-        print(text)
-    else:
+    if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(text + "\n")
+    elif echo:
+        print(text)
     if ply is not None:
         to_file = None if custom is None else (lambda xyz: points_from_scene(xyz, custom.up_axis, custom.units))
         write_box_wireframes_ply(ply, detections["boxes"], detections["labels"], names, corners_to=to_file)

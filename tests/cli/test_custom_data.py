@@ -164,6 +164,13 @@ def test_model_eval_and_bad_inputs_on_the_loop(loop, predictions, capsys):
     assert main(["predict", str(cloud), "--checkpoint", str(loop["checkpoint"]), "--out", str(loop["run"] / "x.json")]) == 0
     warning = capsys.readouterr().err
     assert f"warning: {cloud}: the cloud spans" in warning and "(read as m, z up)" in warning
+    # a folder with --labels only: one file per scene, one summary line on stdout, a progress bar on stderr
+    folder = loop["run"] / "labels_only"
+    assert main(["predict", str(loop["m"] / "points"), "--checkpoint", str(loop["checkpoint"]), "--labels", str(folder)]) == 0
+    captured = capsys.readouterr()
+    assert captured.out == f"predicted {SCENES} scenes (0 failed); wrote --labels {folder}\n"
+    assert f"] {SCENES}/{SCENES} room_002.bin\n" in captured.err
+    assert sorted(p.name for p in folder.iterdir()) == [f"room_{i:03d}.txt" for i in range(SCENES)]
 
     def one_line(argv) -> str:
         assert main(argv) == 2
