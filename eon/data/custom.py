@@ -438,12 +438,16 @@ def _cache_fingerprint(path: Path) -> str | None:
 
 
 def _prepare_scene(cloud: Path, label_path: Path, classes, symmetry, options: dict):
-    """(cache arrays, problems) of one scene; problems: empty cloud, bad lines, boxes without points."""
+    """(cache arrays, problems) of one scene; problems: an unreadable, empty or NaN cloud, bad
+    label lines, boxes without points (the cloud's problem, then every bad line)."""
+    try:
+        parsed = parse_labels(label_path, classes)
+    except ValueError as err:  # not a text file
+        parsed = LabelFile(np.zeros((0, 7)), np.zeros(0, np.int64), np.zeros(0), [], [str(err)])
     try:
         points, features = read_point_cloud(cloud, num_features=options["bin_features"])
     except ValueError as err:
-        return None, [str(err)]
-    parsed = parse_labels(label_path, classes)
+        return None, [str(err), *parsed.problems]
     points = points_to_scene(points, options["up_axis"], options["units"])
     boxes = boxes_to_scene(parsed.boxes, options["up_axis"], options["units"]).astype(np.float32)
     instance = instance_from_boxes(points, boxes).numpy()

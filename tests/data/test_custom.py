@@ -196,6 +196,8 @@ def test_prepare_names_every_problem_by_file_and_line_and_writes_only_good_scene
     pts, lab = root / "points", root / "labels"
     np.save(pts / "empty.npy", np.zeros((0, 3), np.float32))
     write_labels(lab / "empty.txt", BOXES, [0, 1], CLASSES)
+    with open(lab / "empty.txt", "a") as f:  # a bad line too: reported with the cloud's problem
+        f.write("sofa 0 0 0 1 1 1 0\n")
     nan = clouds["a"].copy()
     nan[5, 2] = np.nan
     np.save(pts / "nan.npy", nan)
@@ -205,13 +207,15 @@ def test_prepare_names_every_problem_by_file_and_line_and_writes_only_good_scene
     np.save(pts / "far_box.npy", clouds["a"])
     (lab / "far_box.txt").write_text("# a box away from every point\nchair 1 0.5 0.45 0.5 0.5 0.9 0.3\n"
                                      "table 9 9 0.4 1 1 1 0\n")
+    np.save(pts / "binary.npy", clouds["a"])
+    (lab / "binary.txt").write_bytes(b"\x89PNG\r\n")
     np.save(pts / "unlabelled.npy", clouds["a"])
     (lab / "lost.txt").write_text("")
     (pts / "notes.xyz").write_text("0 0 0\n")
     (root / "val.txt").write_text("a\nghost\n")
 
     report = _prepare(root, tmp_path / "prep")
-    assert report.written == ["a", "b", "c"] and sorted(report.failed) == ["bad_lines", "empty", "far_box", "nan"]
+    assert report.written == ["a", "b", "c"] and sorted(report.failed) == ["bad_lines", "binary", "empty", "far_box", "nan"]
     expected = [
         f"{pts / 'notes.xyz'}: not a point cloud file EON reads",
         f"{lab / 'lost.txt'}: no point cloud for scene 'lost' in {pts}",
@@ -219,7 +223,9 @@ def test_prepare_names_every_problem_by_file_and_line_and_writes_only_good_scene
         f"{root / 'val.txt'}:2: no scene named 'ghost'",
         f"{lab / 'bad_lines.txt'}:2: unknown class 'stool'",
         f"{lab / 'bad_lines.txt'}:3: degenerate box: size 1 x 0 x 1",
+        f"{lab / 'binary.txt'}: not a text file (byte 0 is not UTF-8)",
         f"{pts / 'empty.npy'}: empty point cloud (0 points)",
+        f"{lab / 'empty.txt'}:3: unknown class 'sofa'",
         f"{lab / 'far_box.txt'}:3: no points of far_box.npy are inside this table box",
         f"{pts / 'nan.npy'}: 1 of 420 points have NaN/inf coordinates",
     ]
@@ -229,13 +235,14 @@ def test_prepare_names_every_problem_by_file_and_line_and_writes_only_good_scene
     assert sorted(p.stem for p in (tmp_path / "prep").glob("*.npz")) == ["a", "b", "c"]
     assert (tmp_path / "prep" / "val.txt").read_text().split() == ["a"]
     # no train.txt: the scenes of no other list (the failed ones are listed, but have no cache)
-    assert (tmp_path / "prep" / "train.txt").read_text().split() == ["b", "bad_lines", "c", "empty", "far_box", "nan"]
+    assert (tmp_path / "prep" / "train.txt").read_text().split() == ["b", "bad_lines", "binary", "c", "empty", "far_box",
+                                                                     "nan"]
     assert CustomDataset(tmp_path / "prep", "train").scenes == ["b", "c"]
 
     # the command line: every problem on its own line, then the summary; exit 1
     assert main(["prepare", "custom", "--points", str(pts), "--labels", str(lab), "--out", str(tmp_path / "prep")]) == 1
     out = capsys.readouterr().out.splitlines()
-    assert out[: len(expected)] == report.problems and "9 problem(s) above" in out[len(expected)]
+    assert out[: len(expected)] == report.problems and "11 problem(s) above" in out[len(expected)]
 
 
 def test_prepare_restarts_redo_only_changes_and_keep_a_good_scene_over_a_bad_edit(dataset, tmp_path):
