@@ -18,6 +18,7 @@ import torch
 
 from eon.config import ConfigError, apply_overrides, from_dict, load_yaml, to_dict
 from eon.detectors.config import DetectorConfig, LossConfig
+from eon.detectors.group_free import GROUP_FREE_DETECTORS, GroupFreeConfig, GroupFreeLossConfig
 from eon.detectors.pointrcnn import POINTRCNN_DETECTORS, PointRCNNConfig, PointRCNNLossConfig
 from eon.telemetry.config import TelemetryConfig
 from eon.train.trainer import TrainConfig
@@ -209,11 +210,21 @@ class PointRCNNExperimentConfig(ExperimentConfig):
     loss: PointRCNNLossConfig = field(default_factory=PointRCNNLossConfig)
 
 
+@dataclass
+class GroupFreeExperimentConfig(ExperimentConfig):
+    """An experiment whose model is Group-Free-3D / EON-Liu et al. (picked by ``model.detector``)."""
+
+    model: GroupFreeConfig = field(default_factory=GroupFreeConfig)
+    loss: GroupFreeLossConfig = field(default_factory=GroupFreeLossConfig)
+
+
 def experiment_class(data: dict) -> type:
     """The experiment dataclass for a raw config mapping: ``model.detector`` picks the model family."""
     model = data.get("model")
     if isinstance(model, dict) and model.get("detector") in POINTRCNN_DETECTORS:
         return PointRCNNExperimentConfig
+    if isinstance(model, dict) and model.get("detector") in GROUP_FREE_DETECTORS:
+        return GroupFreeExperimentConfig
     return ExperimentConfig
 
 
@@ -382,6 +393,7 @@ def estimate_mean_sizes(dataset, num_classes: int, max_scenes: int = 500) -> tor
 def build_model(config: ExperimentConfig):
     """(detector graph, loss module) for the experiment."""
     from eon.detectors import build_detector, build_loss
+    from eon.detectors.group_free import build_group_free, build_group_free_loss
     from eon.detectors.pointrcnn import build_pointrcnn, build_pointrcnn_loss
 
     names = class_names(config.data)
@@ -392,6 +404,9 @@ def build_model(config: ExperimentConfig):
     if isinstance(config.model, PointRCNNConfig):
         detector = build_pointrcnn(config.model, mean_sizes(config.data))
         return detector, build_pointrcnn_loss(config.model, config.loss, detector)
+    if isinstance(config.model, GroupFreeConfig):
+        detector = build_group_free(config.model, mean_sizes(config.data))
+        return detector, build_group_free_loss(config.model, config.loss, detector)
     detector = build_detector(config.model, mean_sizes(config.data))
     return detector, build_loss(config.model, config.loss, detector)
 

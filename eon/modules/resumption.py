@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torch import Tensor
 
 from eon.geometry.box_coder import BoxCoder
 from eon.geometry.group import TWO_PI, group_matrices, wrap_angle
@@ -30,34 +31,47 @@ class Resumption(TensorDictModuleBase):
         self.box_coder = box_coder
         self.num_rotations = num_rotations
         self.register_buffer("rotations", group_matrices(num_rotations), persistent=False)
-        self.in_keys = [("region", "xyz"), ("region", "orientation")] + [
-            ("proposal", k) for k in ("objectness_logits", "center_offset", "heading_logits",
-                                      "heading_residuals", "size_logits", "size_residuals", "class_logits")
-        ]
-        self.out_keys = [("proposal", k) for k in ("center", "boxes", "cluster_sizes", "objectness", "class_probs")]
+        self.in_keys = [("region", "xyz"), ("region", "orientation")] + [("proposal", k) for k in HEAD_KEYS]
+        self.out_keys = [("proposal", k) for k in RESUMED_KEYS]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        orientation = td["region", "orientation"]
-        offset = td["proposal", "center_offset"]
-        rotation = self.rotations.to(offset.dtype)[orientation]
-        centre = td["region", "xyz"] + rotate_by_matrices(rotation, offset)
-
-        heading_bin = td["proposal", "heading_logits"].argmax(dim=-1, keepdim=True)
-        heading_res = torch.gather(td["proposal", "heading_residuals"], -1, heading_bin).squeeze(-1)
-        yaw_region = self.box_coder.decode_heading(heading_bin.squeeze(-1), heading_res)
-        yaw = wrap_angle(yaw_region + orientation.to(offset.dtype) * (TWO_PI / self.num_rotations))
-
-        # every cluster's size [B,R,S,3]; an untrained head can decode non-positive sizes, and
-        # boxes must stay valid for IoU/NMS
-        residuals = td["proposal", "size_residuals"]
-        clusters = torch.arange(residuals.shape[-2], device=residuals.device)
-        cluster_sizes = self.box_coder.decode_size(clusters, residuals).clamp_min(1e-3)
-        size_cluster = td["proposal", "size_logits"].argmax(dim=-1)
-        size = torch.gather(cluster_sizes, -2, size_cluster[..., None, None].expand(*size_cluster.shape, 1, 3)).squeeze(-2)
-
-        td.set(("proposal", "center"), centre)
-        td.set(("proposal", "boxes"), torch.cat([centre, size, yaw.unsqueeze(-1)], dim=-1))
-        td.set(("proposal", "cluster_sizes"), cluster_sizes)
-        td.set(("proposal", "objectness"), torch.softmax(td["proposal", "objectness_logits"], dim=-1)[..., 1])
-        td.set(("proposal", "class_probs"), torch.softmax(td["proposal", "class_logits"], dim=-1))
+        head = {k: td["proposal", k] for k in HEAD_KEYS}
+        out = resume(self.box_coder, self.rotations, td["region", "xyz"], td["region", "orientation"], head)
+        for key, value in out.items():
+            td.set(("proposal", key), value)
         return td
+
+
+HEAD_KEYS = ("objectness_logits", "center_offset", "heading_logits", "heading_residuals", "size_logits",
+             "size_residuals", "class_logits")
+RESUMED_KEYS = ("center", "boxes", "cluster_sizes", "objectness", "class_probs")
+
+
+def resume(box_coder: BoxCoder, rotations: Tensor, xyz: Tensor, orientation: Tensor, head: dict[str, Tensor]) -> dict[str, Tensor]:
+    """Frame-local head outputs (`ProposalHead`, keys ``HEAD_KEYS``) of boxes anchored at ``xyz``
+    [B,R,3] (scene frame) in frames ``orientation`` long [B,R] (elements of C_N, ``rotations``
+    [N,3,3]) -> scene-frame ``RESUMED_KEYS`` (shapes in `Resumption`)."""
+    num_rotations = rotations.shape[0]
+    offset = head["center_offset"]
+    rotation = rotations.to(offset.dtype)[orientation]
+    centre = xyz + rotate_by_matrices(rotation, offset)
+
+    heading_bin = head["heading_logits"].argmax(dim=-1, keepdim=True)
+    heading_res = torch.gather(head["heading_residuals"], -1, heading_bin).squeeze(-1)
+    yaw_region = box_coder.decode_heading(heading_bin.squeeze(-1), heading_res)
+    yaw = wrap_angle(yaw_region + orientation.to(offset.dtype) * (TWO_PI / num_rotations))
+
+    # every cluster's size [B,R,S,3]; an untrained head can decode non-positive sizes, and
+    # boxes must stay valid for IoU/NMS
+    residuals = head["size_residuals"]
+    clusters = torch.arange(residuals.shape[-2], device=residuals.device)
+    cluster_sizes = box_coder.decode_size(clusters, residuals).clamp_min(1e-3)
+    size_cluster = head["size_logits"].argmax(dim=-1)
+    size = torch.gather(cluster_sizes, -2, size_cluster[..., None, None].expand(*size_cluster.shape, 1, 3)).squeeze(-2)
+    return {
+        "center": centre,
+        "boxes": torch.cat([centre, size, yaw.unsqueeze(-1)], dim=-1),
+        "cluster_sizes": cluster_sizes,
+        "objectness": torch.softmax(head["objectness_logits"], dim=-1)[..., 1],
+        "class_probs": torch.softmax(head["class_logits"], dim=-1),
+    }
