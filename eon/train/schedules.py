@@ -46,6 +46,7 @@ def set_bn_momentum(model: nn.Module, momentum: float) -> int:
 
 
 def set_lr(optimizer, lr: float) -> None:
-    """Set the learning rate of every parameter group of ``optimizer``."""
+    """Set the learning rate of every parameter group of ``optimizer`` (times the group's
+    ``lr_scale`` where it has one: `eon.train.trainer.build_optimizer`'s decoder group)."""
     for group in optimizer.param_groups:
-        group["lr"] = lr
+        group["lr"] = lr * group.get("lr_scale", 1.0)

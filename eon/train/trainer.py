@@ -32,7 +32,7 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Literal
 
 import numpy as np
 import torch
@@ -62,6 +62,8 @@ class TrainConfig:
     batch_size: int = 8  # per rank
     lr: float = 1e-3
     weight_decay: float = 0.0
+    optimizer: Literal["adam", "adamw"] = "adam"  # adamw: decoupled weight decay (Group-Free-3D)
+    decoder_lr_scale: float = 1.0  # a transformer decoder's parameters train at lr * this (Group-Free-3D: 0.1)
     lr_decay_epochs: tuple[int, ...] = (80, 120, 160)
     lr_decay: float = 0.1
     bn_momentum_init: float = 0.5
@@ -99,6 +101,9 @@ class TrainConfig:
             integer(name, 0)
         number("lr", 0.0)
         number("weight_decay", 0.0, low_open=False)
+        number("decoder_lr_scale", 0.0)
+        if self.optimizer not in ("adam", "adamw"):
+            raise ValueError(f"TrainConfig.optimizer must be 'adam' or 'adamw', got {self.optimizer!r}")
         number("lr_decay", 0.0, 1.0)
         for name in ("bn_momentum_init", "bn_momentum_decay", "bn_momentum_min"):
             number(name, 0.0, 1.0)
@@ -128,6 +133,28 @@ class TrainConfig:
         values = dataclasses.asdict(self)
         values["lr_decay_epochs"] = list(self.lr_decay_epochs)
         return values
+
+
+def build_optimizer(net: nn.Module, config: TrainConfig) -> torch.optim.Optimizer:
+    """Adam or AdamW over ``net``'s parameters. With ``decoder_lr_scale`` != 1 the parameters of
+    every `DecoderTransformer` (Group-Free-3D's attention layers, projections and positional
+    terms; not its prediction heads, as in the authors' code) form a second group whose learning
+    rate `set_lr` keeps at ``lr * decoder_lr_scale``; the first group is the rest."""
+    from eon.modules.group_free import DecoderTransformer
+
+    params = [p for p in net.parameters() if p.requires_grad]
+    slow = set()
+    if config.decoder_lr_scale != 1.0:
+        slow = {id(p) for m in net.modules() if isinstance(m, DecoderTransformer) for p in m.parameters()}
+        if not slow:
+            raise ValueError("train.decoder_lr_scale applies to a transformer decoder; this model has none "
+                             "(set it to 1.0 or use group_free / eon_group_free)")
+    groups = [{"params": [p for p in params if id(p) not in slow], "lr_scale": 1.0}]
+    if slow:
+        groups.append({"params": [p for p in params if id(p) in slow], "lr_scale": config.decoder_lr_scale,
+                       "lr": config.lr * config.decoder_lr_scale})
+    optimizer = torch.optim.AdamW if config.optimizer == "adamw" else torch.optim.Adam
+    return optimizer(groups, lr=config.lr, weight_decay=config.weight_decay)
 
 
 def resolve_device(device: str) -> torch.device:
@@ -247,7 +274,7 @@ class Trainer:
         self.device = device
         self.model, self.loss_module = model.to(device), loss_module.to(device)
         self.net = wrap_model(ModelWithLoss(self.model, self.loss_module), self.dist, device, config.sync_bn)
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+        self.optimizer = build_optimizer(self.net, config)
         self.sampler = EpochSampler(len(train_dataset), config.seed, self.dist.rank, self.dist.world_size)
 
         self.amp_dtype = None
