@@ -12,7 +12,7 @@ EON_CONFIGS = [
     "procedural_eon_votenet", "procedural_pre_eon_votenet", "procedural_full_eon_votenet",
     "procedural_eon_votenet_n2", "procedural_eon_votenet_n6", "procedural_eon_votenet_n8",
     "procedural_eon_votenet_objaug", "procedural_eon_votenet_oracle_both", "procedural_eon_votenet_pointnet2",
-    "street_eon_pointrcnn",
+    "street_eon_pointrcnn", "procedural_eon_group_free",
 ]
 
 
@@ -22,8 +22,9 @@ def test_verify_passes_for_the_shipped_eon_configs(config, capsys):
     assert "PASS" in capsys.readouterr().out
 
 
-def test_verify_fails_for_the_shipped_votenet_config(capsys):
-    assert main(["verify", "procedural_votenet"]) == 1
+@pytest.mark.parametrize("config", ["procedural_votenet", "procedural_group_free"])
+def test_verify_fails_for_the_shipped_plain_configs(config, capsys):
+    assert main(["verify", config]) == 1
     assert "FAIL" in capsys.readouterr().out
 
 
