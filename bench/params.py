@@ -1,4 +1,5 @@
-"""Parameter counts of the VoteNet family at the paper's settings, beside the paper's numbers.
+"""Parameter counts of the VoteNet family and Liu et al. (Group-Free-3D, L6 O256) with their EON
+variants at the paper's settings, beside the paper's numbers.
 
 Settings: 10 classes (Scan2CAD), 12 heading bins, 256 proposals, height as the input feature,
 full-size backbones (KPConv: the authors' EON-VoteNet table; PointNet++: VoteNet's original).
@@ -15,6 +16,7 @@ import torch
 
 from eon.data.classes import PROCEDURAL_MEAN_SIZES
 from eon.detectors import DetectorConfig, build_detector
+from eon.detectors.group_free import GroupFreeConfig, build_group_free
 from eon.nn import count_parameters
 
 PAPER = {("votenet", "kpconv"): "0.96M", ("votenet", "pointnet2"): "0.96M", ("eon_votenet", "kpconv"): "1.10M"}
@@ -34,6 +36,12 @@ def main() -> None:
             seeds = count_parameters(model["seeds"])
             paper = PAPER.get((detector, backbone), "")
             print(f"{detector:<18} {backbone:<10} {total / 1e6:>11.3f}M {seeds / 1e6:>9.3f}M {paper:>7}")
+    for detector in ("group_free", "eon_group_free"):  # Liu et al. / EON-Liu et al. at the authors' L6 O256
+        n = 1 if detector == "group_free" else 4
+        torch.manual_seed(0)
+        model = build_group_free(GroupFreeConfig(detector=detector, num_rotations=n), PROCEDURAL_MEAN_SIZES)
+        total, seeds = count_parameters(model), count_parameters(model["seeds"])
+        print(f"{detector:<18} {'pointnet2':<10} {total / 1e6:>11.3f}M {seeds / 1e6:>9.3f}M {'':>7}")
 
 
 if __name__ == "__main__":

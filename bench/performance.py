@@ -7,9 +7,10 @@ Sections (each measurement runs in its own child process, so a peak memory is th
   ours (the default backend) beside the best CPU library installed (fpsample; SciPy's cKDTree,
   which only finds the neighbours, ours also orders and pads them), and whether the indices are
   identical to our reference semantics.
-- inference: the full-size detectors (scan2cad_* configs: KPConv backbone, 256 proposals) on a
-  40k-point procedural room, batch 1, median of 3 after a warm-up; PointRCNN pairs on a procedural
-  street at the kitti_* configs' size; EON / plain ratio.
+- inference: the full-size detectors (scan2cad_* configs: VoteNet's KPConv backbone, 256
+  proposals; Liu et al.'s PointNet++, 256 queries, 6 decoder layers) on a 40k-point procedural
+  room, batch 1, median of 3 after a warm-up, with their parameter counts; PointRCNN pairs on a
+  procedural street at the kitti_* configs' size; EON / plain ratio.
 - training step: forward + loss + backward + Adam on the procedural / street configs at their
   batch size (what `make demo` and the study train), median of 3 after a warm-up; ratio.
 - profile (CPU): the ops that take a training step's time, VoteNet beside EON-VoteNet.
@@ -41,8 +42,10 @@ sys.path.insert(0, str(REPO))
 # (plain, config, EON, config, points, timed runs): full-size PointRCNN takes ~50 s a scene on CPU
 # (exact rotated-box NMS over its 9000 candidates), so it is timed once after the warm-up
 INFERENCE_PAIRS = [("VoteNet", "scan2cad_votenet", "EON-VoteNet", "scan2cad_eon_votenet", 40000, None),
+                   ("Liu et al.", "scan2cad_group_free", "EON-Liu et al.", "scan2cad_eon_group_free", 40000, None),
                    ("PointRCNN", "kitti_pointrcnn", "EON-PointRCNN", "kitti_eon_pointrcnn", 16384, 1)]
 TRAINING_PAIRS = [("VoteNet", "procedural_votenet", "EON-VoteNet", "procedural_eon_votenet"),
+                  ("Liu et al.", "procedural_group_free", "EON-Liu et al.", "procedural_eon_group_free"),
                   ("PointRCNN", "street_pointrcnn", "EON-PointRCNN", "street_eon_pointrcnn")]
 SCALING_POINTS = [20000, 40000, 80000, 160000]
 OUTDOOR = ("kitti", "street")
@@ -104,19 +107,22 @@ def child_inference(spec: dict) -> dict:
 
     from eon.data.collate import collate_scenes
     from eon.experiment import build_dataset, build_model
+    from eon.nn import count_parameters
     from eon.train.trainer import SeededScenes
 
     device = torch.device(spec["device"])
     config = _config(spec["config"], spec["points"], train=False)
     torch.manual_seed(0)
     detector = build_model(config)[0].eval().to(device)
+    params = count_parameters(detector)
     scene = SeededScenes(build_dataset(config.data, "val", train=False), 0, 0)[0]
     batch = collate_scenes([scene], config.data.max_objects).to(device)
     before = _peak_mb(device)
     with torch.no_grad():
         ms = _median_ms(lambda: detector(batch.clone()), device, spec["runs"])
     peak = _peak_mb(device)
-    return {"ms": ms, "peak_mb": peak, "working_mb": peak - before, "points": int(batch["points"].shape[1])}
+    return {"ms": ms, "peak_mb": peak, "working_mb": peak - before, "points": int(batch["points"].shape[1]),
+            "params_m": params / 1e6}
 
 
 def child_training(spec: dict) -> dict:
@@ -283,14 +289,16 @@ def main(argv=None) -> int:
         lines.append("")
         print("\n".join(lines[-8:]), flush=True)
 
-    lines += ["### Inference, batch 1", "", "| detector | points | ms | peak MB | EON / plain |", "|---|---|---|---|---|"]
+    lines += ["### Inference, batch 1", "", "| detector | params | points | ms | peak MB | EON / plain |",
+              "|---|---|---|---|---|---|"]
     for plain_name, plain_cfg, eon_name, eon_cfg, points, runs in INFERENCE_PAIRS:
         runs = runs or args.runs
         plain = measure("inference", args.threads, config=plain_cfg, points=points, runs=runs, device=args.device)
         eon = measure("inference", args.threads, config=eon_cfg, points=points, runs=runs, device=args.device)
-        lines.append(f"| {plain_name} ({plain_cfg}) | {points} | {_cell(plain, 'ms')} | {_cell(plain, 'peak_mb')} | |")
-        lines.append(f"| {eon_name} ({eon_cfg}) | {points} | {_cell(eon, 'ms')} | {_cell(eon, 'peak_mb')} | "
-                     f"{_ratio(eon, plain)} |")
+        lines.append(f"| {plain_name} ({plain_cfg}) | {_cell(plain, 'params_m', '{:.2f}M')} | {points} | "
+                     f"{_cell(plain, 'ms')} | {_cell(plain, 'peak_mb')} | |")
+        lines.append(f"| {eon_name} ({eon_cfg}) | {_cell(eon, 'params_m', '{:.2f}M')} | {points} | {_cell(eon, 'ms')} | "
+                     f"{_cell(eon, 'peak_mb')} | {_ratio(eon, plain)} |")
         print("\n".join(lines[-2:]), flush=True)
     lines.append("")
 

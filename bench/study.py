@@ -40,6 +40,11 @@ PAPER_TABLE1 = {  # AP@0.25 per class, paper's column order
                         bookshelf=51.0, table=75.0, sofa=68.7, bed=87.2, mAP=56.7),
     "ION-VoteNet": dict(trash_bin=34.0, display=23.8, others=20.0, bathtub=43.9, chair=71.7, cabinet=47.1,
                         bookshelf=51.4, table=70.3, sofa=69.9, bed=83.5, mAP=51.5),
+    # the text says +9.0 mAP / +37.0 display AP for EON-Liu; the table's rows below give +4.8 / +11.1
+    "Liu et al.": dict(trash_bin=51.1, display=16.5, others=24.2, bathtub=38.8, chair=88.0, cabinet=49.2,
+                       bookshelf=33.1, table=69.7, sofa=63.7, bed=89.7, mAP=52.4),
+    "EON-Liu et al.": dict(trash_bin=63.5, display=27.6, others=33.4, bathtub=38.3, chair=89.9, cabinet=50.6,
+                           bookshelf=35.6, table=71.0, sofa=66.1, bed=96.0, mAP=57.2),
 }
 PAPER_COLUMNS = ["trash_bin", "display", "others", "bathtub", "chair", "cabinet", "bookshelf", "table", "sofa", "bed"]
 PAPER_MAP = {  # (mAP@0.25, mAP@0.5)
@@ -49,7 +54,7 @@ PAPER_MAP = {  # (mAP@0.25, mAP@0.5)
 }
 PAPER_OBJAUG = {"VoteNet": (49.7, 50.4), "EON-VoteNet": (53.6, 56.7)}  # mAP@0.25 (with, without)
 
-SECTIONS = ("main", "ion", "suspension", "bins", "objaug", "oracles", "nocs")
+SECTIONS = ("main", "ion", "suspension", "bins", "objaug", "oracles", "nocs", "liu")
 
 
 def pct(x) -> str:
@@ -89,16 +94,7 @@ def section_main(args, out) -> str:
     lines.append(f"Ours: procedural rooms, mean ± std over seeds {list(args.seeds)}; paper: ScanNetV2 val with "
                  "Scan2CAD labels. AP@0.25 per class (percent).")
     lines.append("")
-    header = ["Method", *PAPER_COLUMNS, "mAP"]
-    rows = []
-    for split in ("val", "unusual"):
-        for method, results in runs.items():
-            cells = [mean_std([r[split]["AP@0.25"].get(c) for r in results]) for c in PAPER_COLUMNS]
-            rows.append([f"{method} (ours, {split})", *cells, mean_std([r[split]["mAP@0.25"] for r in results])])
-    for method in ("VoteNet", "EON-VoteNet"):
-        rows.append([f"{method} (paper)", *(f"{PAPER_TABLE1[method][c]:.1f}" for c in PAPER_COLUMNS),
-                     f"{PAPER_TABLE1[method]['mAP']:.1f}"])
-    lines += [table(header, rows), ""]
+    lines += [per_class_table(runs), ""]
     rows = []
     for split in ("val", "unusual"):
         rows += [map_row(f"{m} (ours, {split})", r, split) for m, r in runs.items()]
@@ -112,6 +108,43 @@ def section_main(args, out) -> str:
                  f"{meta[0]['train_seconds']:.0f} s, VoteNet {meta[1]['train_seconds']:.0f} s (seed {args.seeds[0]}).")
     lines.append("")
     return "\n".join(lines), runs
+
+
+def per_class_table(runs: dict) -> str:
+    """AP@0.25 per class of ``runs`` ({method: [results per seed]}) on val and unusual, then the
+    paper's Table 1 rows of the same methods."""
+    rows = []
+    for split in ("val", "unusual"):
+        for method, results in runs.items():
+            cells = [mean_std([r[split]["AP@0.25"].get(c) for r in results]) for c in PAPER_COLUMNS]
+            rows.append([f"{method} (ours, {split})", *cells, mean_std([r[split]["mAP@0.25"] for r in results])])
+    for method in runs:
+        rows.append([f"{method} (paper)", *(f"{PAPER_TABLE1[method][c]:.1f}" for c in PAPER_COLUMNS),
+                     f"{PAPER_TABLE1[method]['mAP']:.1f}"])
+    return table(["Method", *PAPER_COLUMNS, "mAP"], rows)
+
+
+LIU_CONFIGS = (("Liu et al.", "procedural_group_free"), ("EON-Liu et al.", "procedural_eon_group_free"))
+
+
+def section_liu(args, out) -> str:
+    """Liu et al. (Group-Free-3D) vs EON-Liu et al. on the VoteNet comparison's budget (same
+    rooms, epochs, batch and seeds; PointNet++ backbone, 128 queries, 2 decoder layers)."""
+    runs = {m: [run(c, s, args.epochs, out) for s in args.seeds] for m, c in LIU_CONFIGS}
+    lines = ["## Liu et al. vs EON-Liu et al. (paper Table 1)", "",
+             f"Group-Free-3D (`procedural_group_free`: plain PointNet++, the authors' absolute position embeddings) "
+             f"and EON-Liu et al. (`procedural_eon_group_free`: C_4, positional terms in each query's frame), "
+             f"on the same rooms, epochs, batch and seeds {list(args.seeds)} as the VoteNet comparison, mean ± std; "
+             "paper: ScanNetV2 val with Scan2CAD labels. AP@0.25 per class (percent).", "",
+             per_class_table(runs), ""]
+    rows = [map_row(f"{m} (ours, {split})", r, split) for split in ("val", "unusual") for m, r in runs.items()]
+    rows += [[f"{m} (paper)", f"{PAPER_TABLE1[m]['mAP']:.1f}", ""] for m in runs]
+    lines += [table(["Method", "mAP@0.25", "mAP@0.5"], rows), ""]
+    meta = runs["EON-Liu et al."][0]["_meta"], runs["Liu et al."][0]["_meta"]
+    lines.append(f"Budget per run: {meta[0]['steps']} steps (batch 8); training time EON-Liu et al. "
+                 f"{meta[0]['train_seconds']:.0f} s, Liu et al. {meta[1]['train_seconds']:.0f} s (seed {args.seeds[0]}).")
+    lines.append("")
+    return "\n".join(lines)
 
 
 def main_verdict(runs: dict, num_seeds: int) -> str:
@@ -246,6 +279,8 @@ def main(argv=None) -> int:
     if "nocs" in args.sections:
         add("Category-level pose: VoteNet+NOCS (supplement)", lambda: section_pairs("Category-level pose: VoteNet+NOCS (supplement)", "A NOCS head whose Procrustes pose replaces the heading.",
                                    [("VoteNet+NOCS", "procedural_votenet_nocs"), ("VoteNet", "procedural_votenet")], args, args.out, PAPER_MAP))
+    if "liu" in args.sections:
+        add("Liu et al. vs EON-Liu et al. (paper Table 1)", lambda: section_liu(args, args.out))
     if args.outdoor_epochs:
         from bench.study_outdoor import outdoor_section
 
