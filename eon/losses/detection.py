@@ -52,6 +52,45 @@ def _huber(x: Tensor, delta: float = 1.0) -> Tensor:
     return F.huber_loss(x, torch.zeros_like(x), reduction="none", delta=delta)
 
 
+HEAD_TERMS_KEYS = ("heading_logits", "heading_residuals", "size_logits", "size_residuals", "class_logits")
+
+
+def heading_size_semantic_terms(box_coder: BoxCoder, head: dict[str, Tensor], target: Tensor, label: Tensor,
+                                frame_angle: Tensor, positive: Tensor, size_delta: float = 1.0) -> dict[str, Tensor]:
+    """VoteNet's heading, size and semantic terms, averaged over ``positive`` [B,R].
+
+    head: the `ProposalHead` outputs named in ``HEAD_TERMS_KEYS`` (frame-local); target [B,R,7]
+    the assigned gt boxes, label long [B,R] their classes (= size clusters); frame_angle [B,R] the
+    angle of the frame the head predicts in (the heading target is gt yaw minus it). Heading bin
+    CE, heading residual Huber (delta 1), size cluster CE, size residual smooth-L1 (``size_delta``;
+    1 is VoteNet's Huber) averaged over x/y/z, semantic CE. Returns heading_class,
+    heading_residual, size_class, size_residual, semantic.
+    """
+    terms = {}
+    heading_bin, heading_res = box_coder.encode_heading(wrap_angle(target[..., 6] - frame_angle))
+    heading_ce = F.cross_entropy(head["heading_logits"].transpose(1, 2), heading_bin, reduction="none")
+    terms["heading_class"] = _masked_mean(heading_ce, positive)
+    predicted_res = torch.gather(head["heading_residuals"], -1, heading_bin.unsqueeze(-1)).squeeze(-1)
+    terms["heading_residual"] = _masked_mean(_huber(predicted_res - heading_res), positive)
+
+    # size: cluster = semantic class, residual normalised by the cluster's mean size
+    size_ce = F.cross_entropy(head["size_logits"].transpose(1, 2), label, reduction="none")
+    terms["size_class"] = _masked_mean(size_ce, positive)
+    size_target = box_coder.encode_size(target[..., 3:6], label)
+    predicted_size = torch.gather(
+        head["size_residuals"], -2, label[..., None, None].expand(*label.shape, 1, 3)
+    ).squeeze(-2)
+    # smooth-L1 with beta d == Huber with delta d, divided by d
+    size_error = _huber(predicted_size - size_target, size_delta)
+    if size_delta != 1.0:
+        size_error = size_error / size_delta
+    terms["size_residual"] = _masked_mean(size_error.mean(dim=-1), positive)
+
+    semantic = F.cross_entropy(head["class_logits"].transpose(1, 2), label, reduction="none")
+    terms["semantic"] = _masked_mean(semantic, positive)
+    return terms
+
+
 class VoteNetLoss(TensorDictModuleBase):
     """VoteNet's vote, objectness, box and semantic losses. Writes ("loss", name) for
     vote, objectness, center, heading_class, heading_residual, size_class, size_residual,
@@ -116,24 +155,8 @@ class VoteNetLoss(TensorDictModuleBase):
         assigned = torch.gather(gt_boxes, 1, assignment.unsqueeze(-1).expand(-1, -1, 7))
         assigned_label = torch.gather(gt_labels, 1, assignment)
         region_angle = td["region", "orientation"].to(centre.dtype) * (TWO_PI / self.num_rotations)
-        heading_bin, heading_res = self.box_coder.encode_heading(wrap_angle(assigned[..., 6] - region_angle))
-        heading_ce = F.cross_entropy(td["proposal", "heading_logits"].transpose(1, 2), heading_bin, reduction="none")
-        losses["heading_class"] = _masked_mean(heading_ce, positive)
-        predicted_res = torch.gather(td["proposal", "heading_residuals"], -1, heading_bin.unsqueeze(-1)).squeeze(-1)
-        losses["heading_residual"] = _masked_mean(_huber(predicted_res - heading_res), positive)
-
-        # size: cluster = semantic class, residual normalised by the cluster's mean size
-        size_ce = F.cross_entropy(td["proposal", "size_logits"].transpose(1, 2), assigned_label, reduction="none")
-        losses["size_class"] = _masked_mean(size_ce, positive)
-        size_target = self.box_coder.encode_size(assigned[..., 3:6], assigned_label)
-        residuals = td["proposal", "size_residuals"]
-        predicted_size = torch.gather(
-            residuals, -2, assigned_label[..., None, None].expand(*assigned_label.shape, 1, 3)
-        ).squeeze(-2)
-        losses["size_residual"] = _masked_mean(_huber(predicted_size - size_target).mean(dim=-1), positive)
-
-        semantic = F.cross_entropy(td["proposal", "class_logits"].transpose(1, 2), assigned_label, reduction="none")
-        losses["semantic"] = _masked_mean(semantic, positive)
+        head = {k: td["proposal", k] for k in HEAD_TERMS_KEYS}
+        losses.update(heading_size_semantic_terms(self.box_coder, head, assigned, assigned_label, region_angle, positive))
 
         box = (losses["center"] + 0.1 * losses["heading_class"] + losses["heading_residual"]
                + 0.1 * losses["size_class"] + losses["size_residual"])

@@ -9,9 +9,10 @@ the authors'.
 - Every stage (proposal head and each decoder layer): a query's target is the object its seed
   lies on (no matching); positive when there is one. Objectness focal loss (over all queries,
   summed, divided by the positives; the 2-logit head's sigmoid(l1 - l0) is its softmax), centre
-  smooth-L1 (delta 0.04, in the query frame so the loss is rotation invariant for any N), heading
-  bin CE x0.1 + residual smooth-L1, size cluster CE x0.1 + residual smooth-L1 (delta 1/9),
-  semantic CE; box terms averaged over the positives. Headings are targets in each query's frame
+  smooth-L1 (delta 0.04, in the query frame so the loss is rotation invariant for any N), and
+  VoteNet's heading / size / semantic terms (`heading_size_semantic_terms`: heading bin CE x0.1 +
+  residual smooth-L1, size cluster CE x0.1 + residual smooth-L1 with delta 1/9, semantic CE),
+  averaged over the positives. Headings are targets in each query's frame
   (gt yaw minus the query orientation), as for VoteNet.
 - ("loss", "detection") = kps_weight * kps + the mean over the L + 1 stages; `DetectionLoss`
   adds EON's seed terms and the x10 scale.
@@ -28,8 +29,8 @@ from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 
 from eon.geometry.box_coder import BoxCoder
-from eon.geometry.group import TWO_PI, group_matrices, rotate_points_yaw, wrap_angle
-from eon.losses.detection import _masked_mean
+from eon.geometry.group import TWO_PI, group_matrices, rotate_points_yaw
+from eon.losses.detection import HEAD_TERMS_KEYS, _masked_mean, heading_size_semantic_terms
 from eon.losses.pointrcnn import sigmoid_focal_loss
 from eon.modules.group_free import stage_keys
 from eon.nn.transformer import in_frame
@@ -130,20 +131,6 @@ class GroupFreeLoss(TensorDictModuleBase):
         out["center"] = _masked_mean(centre, positive)
 
         angle = orientation.to(target.dtype) * (TWO_PI / self.num_rotations)
-        heading_bin, heading_res = self.box_coder.encode_heading(wrap_angle(target[..., 6] - angle))
-        ce = F.cross_entropy(td[stage, "heading_logits"].transpose(1, 2), heading_bin, reduction="none")
-        out["heading_class"] = _masked_mean(ce, positive)
-        predicted = torch.gather(td[stage, "heading_residuals"], -1, heading_bin.unsqueeze(-1)).squeeze(-1)
-        out["heading_residual"] = _masked_mean(F.smooth_l1_loss(predicted, heading_res, reduction="none"), positive)
-
-        ce = F.cross_entropy(td[stage, "size_logits"].transpose(1, 2), label, reduction="none")
-        out["size_class"] = _masked_mean(ce, positive)
-        size_target = self.box_coder.encode_size(target[..., 3:6], label)
-        residuals = td[stage, "size_residuals"]
-        predicted = torch.gather(residuals, -2, label[..., None, None].expand(*label.shape, 1, 3)).squeeze(-2)
-        size = F.smooth_l1_loss(predicted, size_target, beta=self.size_delta, reduction="none").mean(-1)
-        out["size_residual"] = _masked_mean(size, positive)
-
-        semantic = F.cross_entropy(td[stage, "class_logits"].transpose(1, 2), label, reduction="none")
-        out["semantic"] = _masked_mean(semantic, positive)
+        head = {k: td[stage, k] for k in HEAD_TERMS_KEYS}
+        out.update(heading_size_semantic_terms(self.box_coder, head, target, label, angle, positive, self.size_delta))
         return out
