@@ -1,7 +1,8 @@
 """An experiment = one YAML file in configs/: data, model, loss, training, evaluation, telemetry.
 
 Each section maps one-to-one onto the constructor arguments of what it builds:
-``model`` -> `eon.detectors.DetectorConfig`, ``loss`` -> `LossConfig`, ``train`` ->
+``model`` -> `eon.detectors.DetectorConfig` (VoteNet family; `GroupFreeConfig` / `PointRCNNConfig`
+when ``model.detector`` names one of those families), ``loss`` -> `LossConfig`, ``train`` ->
 `eon.train.TrainConfig`, ``telemetry`` -> `eon.telemetry.TelemetryConfig`, ``data`` ->
 `DataConfig` below (the dataset and its transforms). `load_experiment` validates the file (an
 unknown or mistyped key is an error naming it and the file) and applies ``key=value`` overrides.
