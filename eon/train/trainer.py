@@ -142,7 +142,7 @@ def build_optimizer(net: nn.Module, config: TrainConfig) -> torch.optim.Optimize
     rate `set_lr` keeps at ``lr * decoder_lr_scale``; the first group is the rest."""
     from eon.modules.group_free import DecoderTransformer
 
-    params = [p for p in net.parameters() if p.requires_grad]
+    params = list(net.parameters())
     slow = set()
     if config.decoder_lr_scale != 1.0:
         slow = {id(p) for m in net.modules() if isinstance(m, DecoderTransformer) for p in m.parameters()}
