@@ -198,7 +198,7 @@ def test_config_round_trip(name):
     assert config.train.optimizer == "adamw" and config.train.decoder_lr_scale == 0.1
 
 
-def test_the_procedural_configs_build_and_train_one_step(tmp_path):
+def test_the_procedural_config_trains_and_resumes(tmp_path):
     from eon.experiment import load_experiment
     from eon.pipeline import train as train_experiment
 
@@ -209,6 +209,8 @@ def test_the_procedural_configs_build_and_train_one_step(tmp_path):
     assert config.model.pointnet2.fp_channels[-1][-1] == 16
     train_experiment(config, tmp_path / "run", max_steps=1)
     assert (tmp_path / "run" / "checkpoints" / "last.pt").is_file()
+    # resuming restores the optimizer with its two parameter groups
+    assert train_experiment(config, tmp_path / "run", resume="auto", max_steps=2)["step"] == 2
 
 
 def test_bad_group_free_configs_are_clear():
