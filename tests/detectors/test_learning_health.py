@@ -12,13 +12,12 @@ reaches mAP@0.25 0.60 with the shipped 256 proposals and 0.075 with the 64 propo
 before (its FPS centres over mostly-background votes miss most objects: 0.8% of proposals within
 0.3 m of an object vs 3.1%), so 0.45 separates the two. Its median vote error falls to 0.65 of the
 seeds' distance to their centres (0.86 with 64 proposals), EON-VoteNet's to 0.755. EON-VoteNet
-reaches only 0.16 mAP@0.25 here at 150 steps (median heading error 70 degrees on its positive
-proposals vs VoteNet's 7; 70% of its foreground seeds have the right orientation bin, its chair
-regions 17%; with the ground-truth orientation oracle the heading error is 4 degrees) and 0.43 at
-300 steps (orientation right for 90% of foreground seeds, heading error 12 degrees): it starts
-later, because its orientation head has to learn before its region frames mean anything. (On the
-240 training rooms it is ahead of VoteNet from step 240 on: docs/results.md.) Recorded as a strict
-xfail so that a faster start turns the test red until the mark is removed.
+starts later, because its orientation head has to learn before its region frames mean anything:
+on the same 2 rooms it reaches 0.025 / 0.174 / 0.346 at steps 50 / 100 / 150 (then 0.31-0.44
+up to step 300; measured with the closed C_4 kernel disposition, 2 threads, seed 0; before that
+change it was at 0.16 at step 150). Its threshold, 0.25, is under the measured 0.346 by the
+run-to-run spread seen between steps 150 and 300 and far above a model that does not learn
+(< 0.03). (On the 240 training rooms it is ahead of VoteNet from step 240 on: docs/results.md.)
 """
 
 from __future__ import annotations
@@ -39,9 +38,7 @@ from eon.train.trainer import SeededScenes, Trainer, seed_everything
 OVERFIT_ROOMS = 2
 OVERFIT_POINTS = 2048
 OVERFIT_STEPS = 150
-OVERFIT_MAP = 0.45
-EON_OVERFIT = pytest.mark.xfail(
-    strict=True, reason="EON-VoteNet starts later: 0.16 mAP@0.25 on 2 rooms at 150 steps, 0.43 at 300 (orientation head)")
+OVERFIT_MAP = {"procedural_votenet": 0.45, "procedural_eon_votenet": 0.25}  # see the module docstring
 
 
 def _overfit_config(name: str):
@@ -68,12 +65,10 @@ def overfit(request, tmp_path_factory):
     return config, detector, SeededScenes(build_dataset(config.data, "train", train=False), config.train.seed, 0)
 
 
-def test_detector_overfits_a_few_rooms(overfit, request):
+def test_detector_overfits_a_few_rooms(overfit):
     config, detector, rooms = overfit
-    if config.model.equivariant:
-        request.applymarker(EON_OVERFIT)
     result = evaluate(detector, rooms, config)
-    assert result["mAP@0.25"] > OVERFIT_MAP, (config.name, result["mAP@0.25"], result.get("AP@0.25"))
+    assert result["mAP@0.25"] > OVERFIT_MAP[config.name], (config.name, result["mAP@0.25"], result.get("AP@0.25"))
 
 
 def test_votes_of_foreground_seeds_move_to_their_centres(overfit):
