@@ -445,7 +445,8 @@ def _prepare_scene(cloud: Path, label_path: Path, classes, symmetry, options: di
     except ValueError as err:  # not a text file
         parsed = LabelFile(np.zeros((0, 7)), np.zeros(0, np.int64), np.zeros(0), [], [str(err)])
     try:
-        points, features = read_point_cloud(cloud, num_features=options["bin_features"])
+        points, features = read_point_cloud(cloud, num_features=options["bin_features"], units=options["units"],
+                                            metres_per_unit=_scale(options["units"]))
     except ValueError as err:
         return None, [str(err), *parsed.problems]
     points = points_to_scene(points, options["up_axis"], options["units"])

@@ -59,12 +59,15 @@ def load_numpy(path, kind: str = ".npy"):
 MAX_COORDINATE = 1e5
 
 
-def read_point_cloud(path, num_features: int = 0) -> tuple[np.ndarray, np.ndarray | None]:
+def read_point_cloud(path, num_features: int = 0, units: str = "m",
+                     metres_per_unit: float = 1.0) -> tuple[np.ndarray, np.ndarray | None]:
     """Read a point cloud file: (points float32 [N,3], features float32 [N,F] or None).
 
     ``num_features`` is the F of a ``.bin`` file (its rows are 3 + F float32 values); the other
-    formats say their own width. Raises ValueError naming the file when it is missing, has an
-    unknown extension, a bad size or shape, no points, or NaN/inf coordinates.
+    formats say their own width. ``units`` (e.g. "mm") and ``metres_per_unit`` (0.001) say what
+    the file's coordinates are: the distance limit applies in metres. Raises ValueError naming
+    the file when it is missing, has an unknown extension, a bad size or shape, no points, or
+    NaN/inf or too distant coordinates.
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -89,8 +92,9 @@ def read_point_cloud(path, num_features: int = 0) -> tuple[np.ndarray, np.ndarra
     if features is not None and not np.isfinite(features).all():
         raise ValueError(f"{path}: point features contain NaN/inf")
     largest = float(np.abs(points).max())
-    if largest > MAX_COORDINATE:
-        raise ValueError(f"{path}: coordinates reach {largest:.3g} m; expected metres within "
+    if largest * metres_per_unit > MAX_COORDINATE:
+        read_as = "m" if units == "m" else f"{units} ({largest * metres_per_unit:.3g} m)"
+        raise ValueError(f"{path}: coordinates reach {largest:.3g} {read_as}; expected a cloud within "
                          f"{MAX_COORDINATE:.0e} m of the origin (other units, or georeferenced: recentre the cloud)")
     return points, features
 

@@ -167,3 +167,17 @@ def test_npz_clouds_hold_points_or_a_single_array(tmp_path, cloud):
     assert read_point_cloud(tmp_path / "single.npz")[1] is None
     with pytest.raises(ValueError, match=r"two\.npz: a .npz cloud needs an array named 'points' or a single array, got a, b"):
         read_point_cloud(tmp_path / "two.npz")
+
+
+def test_the_distance_limit_is_in_metres_whatever_the_file_units(tmp_path):
+    """A 200 m room in millimetres (2e5 mm) is fine; 2e8 mm (200 km) is refused in its own units."""
+    room = np.random.default_rng(0).uniform(0, 2e5, size=(100, 3)).astype(np.float32)
+    room[0, 0] = 2e5  # the farthest coordinate: 200 m
+    np.save(tmp_path / "room_mm.npy", room)
+    points, _ = read_point_cloud(tmp_path / "room_mm.npy", units="mm", metres_per_unit=0.001)
+    assert points.shape == (100, 3)
+    with pytest.raises(ValueError, match=r"room_mm\.npy: coordinates reach 2e\+05 m;"):
+        read_point_cloud(tmp_path / "room_mm.npy")  # the same file read as metres
+    np.save(tmp_path / "far_mm.npy", room * 1000)
+    with pytest.raises(ValueError, match=r"far_mm\.npy: coordinates reach 2e\+08 mm \(2e\+05 m\)"):
+        read_point_cloud(tmp_path / "far_mm.npy", units="mm", metres_per_unit=0.001)
