@@ -327,14 +327,7 @@ class Trainer:
             torch.set_num_threads(self.config.num_threads)
         path = self._resume_path(resume)
         if path is not None:
-            try:
-                self.load(path)
-            except CheckpointError as err:
-                epochs = sorted(self.checkpoint_dir.glob("epoch_*.pt"))
-                if path != self.last_checkpoint or not epochs or "does not fit" in str(err) or "other model" in str(err):
-                    raise
-                raise CheckpointError(f"{err}; the newest epoch checkpoint {epochs[-1]} is kept apart: copy it to "
-                                      f"{self.last_checkpoint} to resume from there") from None
+            self.load(path)
         if self.dist.is_main:
             self._prepare_run_dir()
         self._publish("publish_config", self.resolved_config)
@@ -508,7 +501,14 @@ class Trainer:
 
     def load(self, path: str | os.PathLike) -> None:
         """Restore model, loss, optimizer, scaler and position from a checkpoint."""
-        state = load_checkpoint(path, map_location=self.device)
+        try:
+            state = load_checkpoint(path, map_location=self.device)
+        except CheckpointError as err:  # unreadable: an intact epoch checkpoint of this run may stand in
+            epochs = sorted(self.checkpoint_dir.glob("epoch_*.pt"))
+            if Path(path) != self.last_checkpoint or not epochs:
+                raise
+            raise CheckpointError(f"{err}; the newest epoch checkpoint {epochs[-1]} is kept apart: copy it to "
+                                  f"{self.last_checkpoint} to resume from there") from None
         differences = model_differences(state.get("config"), self.resolved_config)
         if differences:  # resuming with other model overrides would silently rewrite config.yaml
             raise CheckpointError(f"checkpoint {path}: the run was trained with other model settings ("
