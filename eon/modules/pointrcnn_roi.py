@@ -77,7 +77,7 @@ class RoISelection(TensorDictModuleBase):
         scores = scores.masked_fill(~has_frame, -1.0)  # probabilities are >= 0
         order = torch.argsort(scores, descending=True, stable=True)[: self.num_candidates]
         order = order[scores[order] >= 0]
-        kept = order[nms_3d(boxes[order], scores[order], self.nms_iou, bev=True)][:num_rois]
+        kept = order[nms_3d(boxes[order], scores[order], self.nms_iou, bev=True, max_kept=num_rois)]
         mask = torch.zeros(num_rois, dtype=torch.bool, device=boxes.device)
         mask[: len(kept)] = True
         first = kept[:1] if len(kept) else torch.zeros(1, dtype=torch.long, device=boxes.device)

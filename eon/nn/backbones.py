@@ -22,6 +22,7 @@ from torch import Tensor, nn
 
 from eon.nn.group_conv import GroupMixBlock
 from eon.nn.kpconv import EquivariantKPConv
+from eon.nn.mlp import batch_norm_channels
 from eon.nn.pointnet2 import (
     EquivariantFeaturePropagation, EquivariantSetAbstraction, MultiScaleSetAbstraction, sample_and_group,
 )
@@ -57,9 +58,7 @@ class KPConvBlock(nn.Module):
         self.mix = GroupMixBlock(out_channels, num_rotations, activation)
 
     def forward(self, rel_xyz: Tensor, neighbor_features: Tensor, valid_mask: Tensor | None = None) -> Tensor:
-        x = self.conv(rel_xyz, neighbor_features, valid_mask)
-        lead = x.shape[:-2]
-        x = self.norm(x.reshape(-1, x.shape[-2], x.shape[-1])).reshape(*lead, x.shape[-2], x.shape[-1])
+        x = batch_norm_channels(self.norm, self.conv(rel_xyz, neighbor_features, valid_mask), channel_dim=-2)
         return self.mix(self.activation(x))
 
 

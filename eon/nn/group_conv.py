@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from torch import Tensor, nn
 
+from eon.nn.mlp import batch_norm_channels
+
 
 class GroupConv(nn.Module):
     """Circular 1-D convolution (kernel 3) over the group axis, mixing channels.
@@ -58,7 +60,4 @@ class GroupMixBlock(nn.Module):
             raise ValueError(f"GroupMixBlock expects a group axis of size {self.num_rotations}, got {list(x.shape)}")
         if self.conv is None:
             return x
-        y = self.conv(x)
-        lead = y.shape[:-2]
-        y = self.norm(y.reshape(-1, y.shape[-2], y.shape[-1])).reshape(*lead, y.shape[-2], y.shape[-1])
-        return self.activation(y)
+        return self.activation(batch_norm_channels(self.norm, self.conv(x), channel_dim=-2))

@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from eon.geometry.iou import box_iou_3d
+from eon.geometry.iou import box_iou_3d, box_iou_bev
 from eon.geometry.nms import batched_nms_3d, nms_3d
 
 
@@ -58,9 +58,9 @@ def test_class_aware():
     assert batched_nms_3d(boxes, scores, torch.tensor([0, 1, 2]), 0.25).tolist() == [0, 1, 2]
 
 
-def _reference_nms(boxes, scores, labels, threshold):
-    """Plain greedy NMS over Python lists, in the original box order."""
-    iou = box_iou_3d(boxes, boxes).tolist()
+def _reference_nms(boxes, scores, labels, threshold, bev=False):
+    """Plain greedy NMS over Python lists, in the original box order, from the full IoU matrix."""
+    iou = (box_iou_bev if bev else box_iou_3d)(boxes, boxes).tolist()
     labels, scores = labels.tolist(), scores.tolist()
     order = sorted(range(len(scores)), key=lambda i: (-scores[i], i))
     kept = []
@@ -88,6 +88,24 @@ def test_matches_reference_on_random_boxes():
     assert 5 < len(keep) < n
     zeros = torch.zeros(n, dtype=torch.long)
     assert nms_3d(boxes, scores, 0.25).tolist() == _reference_nms(boxes, scores, zeros, 0.25)
+    full = nms_3d(boxes, scores, 0.25)
+    assert nms_3d(boxes, scores, 0.25, max_kept=4).tolist() == full[:4].tolist()
+    assert batched_nms_3d(boxes, scores, labels, 0.25, max_kept=100).tolist() == keep.tolist()
+
+
+def test_clustered_candidates_match_the_reference_in_bird_eye():
+    """PointRCNN's case: hundreds of proposals on a few objects, BEV IoU, threshold 0.8."""
+    gen = torch.Generator().manual_seed(1)
+    centres = torch.tensor([[0.0, 0.0], [6.0, 1.0], [3.0, -5.0]])
+    n = 300
+    which = torch.randint(0, 3, (n,), generator=gen)
+    boxes = torch.cat([centres[which] + 0.15 * torch.randn(n, 2, generator=gen), torch.zeros(n, 1),
+                       torch.tensor([3.9, 1.6, 1.5]) * (1 + 0.05 * torch.randn(n, 3, generator=gen)),
+                       0.1 * torch.randn(n, 1, generator=gen)], -1)
+    scores = torch.rand(n, generator=gen)
+    keep = nms_3d(boxes, scores, 0.8, bev=True)
+    assert keep.tolist() == _reference_nms(boxes, scores, torch.zeros(n, dtype=torch.long), 0.8, bev=True)
+    assert 3 < len(keep) < n
 
 
 def test_empty_and_bad_inputs():
@@ -103,3 +121,5 @@ def test_empty_and_bad_inputs():
         nms_3d(boxes, torch.zeros(2), 1.5)
     with pytest.raises(ValueError, match="boxes must have shape"):
         nms_3d(boxes[None], torch.zeros(2), 0.5)
+    with pytest.raises(ValueError, match="max_kept must be >= 1"):
+        nms_3d(boxes, torch.zeros(2), 0.5, max_kept=0)
