@@ -26,36 +26,52 @@ def batched_nms_3d(boxes: Tensor, scores: Tensor, labels: Tensor, iou_threshold:
     return _greedy_nms(boxes, scores, labels, iou_threshold, bev, max_kept)
 
 
+_BLOCK = 256  # rows of the IoU matrix computed at a time
+
+
 def _greedy_nms(boxes: Tensor, scores: Tensor, labels: Tensor | None, iou_threshold: float, bev: bool,
                 max_kept: int | None) -> Tensor:
-    """Greedy pass in score order. IoUs are computed only between each kept box and the boxes
-    still alive after it (not the full [N,N] matrix): thousands of clustered candidates (PointRCNN's
-    9000 proposals on a few cars) cost a row per kept box, not a row per candidate."""
     _check_inputs(boxes, scores, labels, iou_threshold)
     if max_kept is not None and max_kept < 1:
         raise ValueError(f"NMS max_kept must be >= 1, got {max_kept}")
     order = torch.argsort(scores, descending=True, stable=True)
-    sorted_boxes = boxes[order]
+    if labels is None:
+        kept = _greedy_sorted(boxes[order], iou_threshold, bev, max_kept)
+    else:  # classes never suppress each other: one pass per class, merged back in score order
+        sorted_labels = labels[order]
+        kept = torch.cat([group[_greedy_sorted(boxes[order[group]], iou_threshold, bev, max_kept)]
+                          for group in (torch.nonzero(sorted_labels == c).flatten() for c in sorted_labels.unique())]
+                         ) if len(order) else order
+        kept = kept.sort().values[:max_kept]
+    return order[kept]
+
+
+def _greedy_sorted(boxes: Tensor, iou_threshold: float, bev: bool, max_kept: int | None) -> Tensor:
+    """Greedy pass over boxes [N,7] already in score order -> kept positions (long [K], ascending).
+
+    The IoU matrix is computed a block of rows at a time, against the boxes still alive after the
+    block's start only, and the pass stops at ``max_kept``: PointRCNN's 9000 clustered candidates
+    of which 100 are kept cost a few blocks, not the [N,N] matrix."""
     iou_fn = box_iou_bev if bev else box_iou_3d
-    alive = np.ones(len(order), dtype=bool)
-    sorted_labels = None if labels is None else labels[order].cpu().numpy()
-    kept = []
-    for i in range(len(order)):
-        if not alive[i]:
+    alive = np.ones(len(boxes), dtype=bool)
+    kept: list[int] = []
+    for start in range(0, len(boxes), _BLOCK):
+        rows = start + np.flatnonzero(alive[start : start + _BLOCK])
+        if len(rows) == 0:
             continue
-        kept.append(i)
-        if max_kept is not None and len(kept) == max_kept:
-            break
-        rest = i + 1 + np.flatnonzero(alive[i + 1:])
-        if sorted_labels is not None:
-            rest = rest[sorted_labels[rest] == sorted_labels[i]]
-        if len(rest) == 0:
-            continue
-        candidates = torch.as_tensor(rest, device=boxes.device)
-        iou = iou_fn(sorted_boxes[i : i + 1], sorted_boxes[candidates])[0]
-        alive[rest[(iou > iou_threshold).cpu().numpy()]] = False
-    kept_sorted = torch.as_tensor(kept, dtype=torch.long, device=boxes.device)
-    return order[kept_sorted]
+        cols = start + np.flatnonzero(alive[start:])
+        # the greedy pass is inherently sequential; numpy keeps it cheap on any device
+        overlaps = (iou_fn(boxes[torch.as_tensor(rows, device=boxes.device)],
+                           boxes[torch.as_tensor(cols, device=boxes.device)]) > iou_threshold).cpu().numpy()
+        for row, overlap in zip(rows, overlaps):
+            if not alive[row]:
+                continue
+            kept.append(int(row))
+            if max_kept is not None and len(kept) == max_kept:
+                return torch.as_tensor(kept, dtype=torch.long, device=boxes.device)
+            hit = cols[overlap]
+            alive[hit[hit > row]] = False
+    return torch.as_tensor(kept, dtype=torch.long, device=boxes.device)
 
 
 def _check_inputs(boxes: Tensor, scores: Tensor, labels: Tensor | None, iou_threshold: float) -> None:
