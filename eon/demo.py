@@ -84,10 +84,10 @@ def final_evaluation(run_dir: Path) -> dict | None:
 
 def train_one_after_another(out_dir: Path, overrides: list[str]) -> None:
     """Train the demo models in turn, each in its own process with torch's default threads (every
-    core). Measured on 2 cores at this code: a training step takes 1.5 s (EON-VoteNet) and 0.6 s
-    (VoteNet) with two threads against 2.3 s and 0.8 s with one, so in turn beats side by side
-    with one thread each (the large matmuls of the equivariant layers split well over threads).
-    Progress lines are printed with the method's name in front."""
+    core). Measured on 2 cores (demo configs, 2026-12-16): side by side with one thread each a
+    step takes 2.1 s (EON-VoteNet) and 1.0-1.2 s (VoteNet), the two processes slowing each other
+    down; alone, EON-VoteNet takes 1.33 s with one thread and 0.88 s with two. So in turn, every
+    core each. Progress lines are printed with the method's name in front."""
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
     for method, name in DEMO_CONFIGS.items():
         command = [sys.executable, "-m", "eon.cli", "train", name, "--out", str(out_dir / name), "--resume", *overrides]
