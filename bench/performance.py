@@ -39,11 +39,10 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-# (plain, config, EON, config, points, timed runs): full-size PointRCNN takes ~50 s a scene on CPU
-# (exact rotated-box NMS over its 9000 candidates), so it is timed once after the warm-up
+# (plain, config, EON, config, points, timed runs or None for --runs)
 INFERENCE_PAIRS = [("VoteNet", "scan2cad_votenet", "EON-VoteNet", "scan2cad_eon_votenet", 40000, None),
                    ("Liu et al.", "scan2cad_group_free", "EON-Liu et al.", "scan2cad_eon_group_free", 40000, None),
-                   ("PointRCNN", "kitti_pointrcnn", "EON-PointRCNN", "kitti_eon_pointrcnn", 16384, 1)]
+                   ("PointRCNN", "kitti_pointrcnn", "EON-PointRCNN", "kitti_eon_pointrcnn", 16384, None)]
 TRAINING_PAIRS = [("VoteNet", "procedural_votenet", "EON-VoteNet", "procedural_eon_votenet"),
                   ("Liu et al.", "procedural_group_free", "EON-Liu et al.", "procedural_eon_group_free"),
                   ("PointRCNN", "street_pointrcnn", "EON-PointRCNN", "street_eon_pointrcnn")]

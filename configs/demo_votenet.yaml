@@ -8,4 +8,4 @@ data:
   num_points: 3072
 model:
   kpconv: {npoints: [768, 384, 192, 48], num_seeds: 384}
-train: {epochs: 12, lr_decay_epochs: [], bn_momentum_step: 8}
+train: {epochs: 11, lr_decay_epochs: [], bn_momentum_step: 8}

@@ -32,6 +32,8 @@ DEMO_TARGETS = {"VoteNet": 15.0, "EON-VoteNet": 30.0}
 def run_demo(out_dir: str | Path = "runs/demo", quick: bool = False) -> dict:
     out_dir = Path(out_dir)
     overrides = ["train.epochs=1", "data.procedural.num_train_scenes=8", "data.procedural.num_val_scenes=2"] if quick else []
+    # the second model reads the rooms the first generated (~25 s of generation)
+    overrides.append(f"data.procedural.cache_dir={out_dir / 'rooms'}")
     results, detectors, configs = {}, {}, {}
     started = time.perf_counter()
     train_one_after_another(out_dir, overrides)

@@ -41,10 +41,15 @@ class ProceduralDataConfig:
     room_orientation: Literal["aligned", "random"] = "aligned"  # walls on the axes (ScanNet-like) or any yaw
     room_jitter_degrees: float = 5.0  # "aligned": uniform yaw jitter of the whole room, degrees
     cache: bool = False  # keep generated scenes in memory (before resampling/augmentation)
+    # also keep them in this folder, one file per split and room settings, for later runs (the
+    # demo's two models share their rooms this way); None: generate in every run
+    cache_dir: str | None = None
 
     def __post_init__(self):
         if self.num_train_scenes < 1 or self.num_val_scenes < 1:
             raise ValueError("num_train_scenes and num_val_scenes must be >= 1")
+        if self.cache_dir is not None and (not isinstance(self.cache_dir, str) or not self.cache_dir.strip()):
+            raise ValueError(f"cache_dir must be a folder path or null, got {self.cache_dir!r}")
 
 
 @dataclass
@@ -380,6 +385,10 @@ def build_dataset(data: DataConfig, split: str, train: bool):
             split, num, seed=p.seed, orientation=p.orientation, occlusion=p.occlusion, noise=p.noise,
             density=p.density, room_orientation=p.room_orientation, room_jitter_degrees=p.room_jitter_degrees,
         )
+        if p.cache_dir is not None:
+            from eon.data.procedural import RoomFileCache
+
+            return _Transformed(RoomFileCache(scenes, p.cache_dir), transform)
         return _Transformed(_Cached(scenes) if p.cache else scenes, transform)
     if data.dataset == "procedural_street":
         from eon.data.procedural_street import ProceduralStreet

@@ -22,11 +22,17 @@ every value (this rewards scene-level equivariance).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
+import warnings
 import zlib
+from pathlib import Path
 
 import numpy as np
 import torch
+from tensordict import TensorDict
 from torch.utils.data import Dataset
 
 from eon.data.classes import (
@@ -684,3 +690,42 @@ def _inside_any(points: np.ndarray, boxes: np.ndarray, cell: float = 0.1) -> np.
     within = (np.abs(lx) <= half[:, 0]) & (np.abs(ly) <= half[:, 1]) & (np.abs(d[..., 2]) <= half[:, 2])
     inside[candidates] = within.any(1)
     return inside
+
+
+class RoomFileCache(Dataset):
+    """The rooms of a `ProceduralIndoor`, generated once and kept in ``folder``.
+
+    ``<folder>/<split>-<key>.pt`` holds every room of the split (before any transform); the key
+    hashes the generator's settings and this module's source, so a change of either generates
+    anew. The first run writes the file (atomically), later runs read it; an unreadable file is
+    generated anew with a warning. The rooms stay in memory, as ``cache: true`` keeps them.
+    """
+
+    def __init__(self, rooms: ProceduralIndoor, folder: str | Path):
+        if rooms.transform is not None:
+            raise ValueError("RoomFileCache keeps untransformed rooms: give it a ProceduralIndoor without transform")
+        self.classes = rooms.classes
+        settings = {k: v for k, v in vars(rooms).items() if k not in ("transform", "classes")}
+        digest = hashlib.sha1(json.dumps(settings, sort_keys=True).encode())
+        digest.update(Path(__file__).read_bytes())
+        self.path = Path(folder) / f"{rooms.split}-{digest.hexdigest()[:16]}.pt"
+        self.rooms = self._read() if self.path.exists() else None
+        if self.rooms is None:
+            self.rooms = [rooms[i] for i in range(len(rooms))]
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            partial = self.path.with_name(f".{self.path.name}.{os.getpid()}")
+            torch.save([room.to_dict() for room in self.rooms], partial)
+            os.replace(partial, self.path)
+
+    def _read(self) -> list | None:
+        try:
+            return [TensorDict(room, batch_size=[]) for room in torch.load(self.path, weights_only=True)]
+        except Exception as error:  # noqa: BLE001 - any unreadable file is generated anew
+            warnings.warn(f"{self.path}: unreadable room cache ({error}); generating the rooms anew", stacklevel=3)
+            return None
+
+    def __len__(self) -> int:
+        return len(self.rooms)
+
+    def __getitem__(self, index: int):
+        return self.rooms[index]

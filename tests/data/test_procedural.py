@@ -189,3 +189,24 @@ def test_room_orientation_turns_the_same_room_by_a_jitter_or_any_yaw():
         ProceduralIndoor("train", room_orientation="tilted")
     with pytest.raises(ValueError, match="room_jitter_degrees"):
         ProceduralIndoor("train", room_jitter_degrees=-1.0)
+
+
+def test_room_file_cache_gives_the_generated_rooms_and_is_keyed_by_the_settings(tmp_path):
+    from eon.data.procedural import RoomFileCache
+
+    rooms = ProceduralIndoor("val", 3, seed=4)
+    first = RoomFileCache(rooms, tmp_path)
+    assert first.path.exists() and len(first) == 3
+    class ReadOnly(ProceduralIndoor):
+        def generate(self, index):
+            raise AssertionError("the cache should have been read, not generated")
+
+    again = RoomFileCache(ReadOnly("val", 3, seed=4), tmp_path)
+    for i in range(3):
+        _assert_same(again[i], rooms[i])
+    other = RoomFileCache(ProceduralIndoor("val", 3, seed=5), tmp_path)
+    assert other.path != first.path and not torch.equal(other[0]["points"], again[0]["points"])
+    first.path.write_bytes(b"not a torch file")
+    with pytest.warns(UserWarning, match="unreadable room cache"):
+        mended = RoomFileCache(ProceduralIndoor("val", 3, seed=4), tmp_path)
+    assert torch.equal(mended[1]["points"], rooms[1]["points"]) and RoomFileCache(rooms, tmp_path)._read()
