@@ -8,7 +8,10 @@ channels, 32 output channels, C_4):
   influence rows permuted per branch) and folded (one [K,n] @ [n,G*C] for all branches, then each
   branch's kernel rows picked from the result), beside the plain layer's single branch;
 - the per-kernel-point weights ([.., K*C] @ [K*C, C']) for G branches and for one;
-- batch norm of [N,C,G] features in that layout and in the channels-last one EON uses.
+- batch norm of [N,C,G] features in that layout and in the channels-last one EON uses;
+- how sparse the kernel influence is on a procedural room (the share of (kernel point, neighbour)
+  pairs within the influence extent at each SA level of the demo configs): the dense contraction
+  multiplies every zero.
 
 Usage: python bench/contraction_bench.py [--runs 5]
 """
@@ -88,6 +91,35 @@ def main() -> None:
     print("|---|---|")
     for name, fn in rows_out:
         print(f"| {name} | {_ms(fn, args.runs):.1f} |", flush=True)
+    print()
+    print("| SA level (demo configs) | radius | kernel-neighbour pairs with influence > 0 |")
+    print("|---|---|---|")
+    for level, radius, share in influence_density():
+        print(f"| {level} | {radius} | {100 * share:.1f}% |")
+
+
+def influence_density():
+    """(level, radius, share of nonzero influence over valid neighbours) for the demo EON config's
+    SA levels on 8 procedural training rooms."""
+    from eon.data.collate import collate_scenes
+    from eon.experiment import build_dataset, load_experiment
+    from eon.nn.kpconv import EXTENT_DIVISOR, kernel_influence, kernel_point_disposition
+    from eon.nn.pointnet2 import sample_and_group
+
+    config = load_experiment("demo_eon_votenet", [])
+    scenes = build_dataset(config.data, "train", train=False)
+    xyz = collate_scenes([scenes[i] for i in range(8)], config.data.max_objects)["points"]
+    kp = config.model.kpconv
+    out = []
+    for level, (npoint, radius, nsample) in enumerate(zip(kp.npoints, kp.radii, kp.nsamples)):
+        _, new_xyz, _, count, rel = sample_and_group(xyz, npoint, radius, nsample)
+        valid = torch.arange(nsample) < count.unsqueeze(-1)  # [B,S,n]
+        kernel = kernel_point_disposition(radius, 15, config.model.num_rotations)
+        influence = kernel_influence(rel, kernel, radius / EXTENT_DIVISOR)  # [B,S,K,n]
+        nonzero = ((influence > 0) & valid.unsqueeze(-2)).sum()
+        out.append((level + 1, radius, float(nonzero) / float(valid.sum() * kernel.shape[0])))
+        xyz = new_xyz
+    return out
 
 
 if __name__ == "__main__":
