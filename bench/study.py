@@ -27,7 +27,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 import bench.study_runs as study_runs  # noqa: E402
-from bench.performance import bench_block, replace_block  # noqa: E402
+from bench.performance import BLOCK_START  # noqa: E402
 from bench.study_runs import NotRun, run  # noqa: E402
 from eon.experiment import load_experiment  # noqa: E402
 from eon.pipeline import load_detector  # noqa: E402
@@ -289,9 +289,11 @@ def main(argv=None) -> int:
             lambda: outdoor_section(args.out / "outdoor", args.outdoor_epochs, args.seeds[:1]))
     text = "\n".join(parts).replace("nan", "")
     args.results.parent.mkdir(parents=True, exist_ok=True)
-    # the speed section belongs to `make bench` (bench/performance.py --results): keep it as it is
+    # the speed section (bench/performance.py --results) and the notes after it belong to the
+    # benchmarks: keep them as they are, after the study's sections
     previous = args.results.read_text() if args.results.exists() else ""
-    text = replace_block(text, bench_block(previous)) if bench_block(previous) else text
+    if BLOCK_START in previous:
+        text = text.rstrip("\n") + "\n\n" + previous[previous.index(BLOCK_START):]
     args.results.write_text(text)
     print(text)
     print(f"[study] wrote {args.results}")
