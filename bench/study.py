@@ -130,11 +130,12 @@ LIU_CONFIGS = (("Liu et al.", "procedural_group_free"), ("EON-Liu et al.", "proc
 def section_liu(args, out) -> str:
     """Liu et al. (Group-Free-3D) vs EON-Liu et al. on the VoteNet comparison's budget (same
     rooms, epochs, batch and seeds; PointNet++ backbone, 128 queries, 2 decoder layers)."""
-    runs = {m: [run(c, s, args.epochs, out) for s in args.seeds] for m, c in LIU_CONFIGS}
+    seeds = args.liu_seeds or args.seeds
+    runs = {m: [run(c, s, args.epochs, out) for s in seeds] for m, c in LIU_CONFIGS}
     lines = ["## Liu et al. vs EON-Liu et al. (paper Table 1)", "",
              f"Group-Free-3D (`procedural_group_free`: plain PointNet++, the authors' absolute position embeddings) "
              f"and EON-Liu et al. (`procedural_eon_group_free`: C_4, positional terms in each query's frame), "
-             f"on the same rooms, epochs, batch and seeds {list(args.seeds)} as the VoteNet comparison, mean ± std; "
+             f"on the same rooms, epochs and batch as the VoteNet comparison, seeds {list(seeds)}, mean ± std; "
              "paper: ScanNetV2 val with Scan2CAD labels. AP@0.25 per class (percent).", "",
              per_class_table(runs), ""]
     rows = [map_row(f"{m} (ours, {split})", r, split) for split in ("val", "unusual") for m, r in runs.items()]
@@ -236,6 +237,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--epochs", type=int, default=6)
+    parser.add_argument("--liu-seeds", type=int, nargs="+", help="seeds of the Liu et al. section (default: "
+                        "--seeds); its runs cost several times EON-VoteNet's")
     parser.add_argument("--sections", nargs="+", default=list(SECTIONS), choices=SECTIONS)
     parser.add_argument("--out", type=Path, default=REPO / "runs" / "study")
     parser.add_argument("--results", type=Path, default=REPO / "docs" / "results.md")

@@ -15,7 +15,7 @@ def _fake_run(config, seed, epochs, out, overrides=()):
 def test_the_liu_section_puts_the_paper_rows_beside_ours(monkeypatch):
     calls = []
     monkeypatch.setattr(study, "run", lambda *a, **k: calls.append(a[:3]) or _fake_run(*a, **k))
-    args = argparse.Namespace(seeds=[0, 1], epochs=66)
+    args = argparse.Namespace(seeds=[0, 1], epochs=66, liu_seeds=None)
     text = study.section_liu(args, Path("unused"))
     assert text.startswith("## Liu et al. vs EON-Liu et al.")
     assert {c for c, _, _ in calls} == {"procedural_group_free", "procedural_eon_group_free"}
@@ -23,3 +23,10 @@ def test_the_liu_section_puts_the_paper_rows_beside_ours(monkeypatch):
     assert "| EON-Liu et al. (paper) | 63.5 | 27.6 | 33.4 | 38.3 | 89.9 | 50.6 | 35.6 | 71.0 | 66.1 | 96.0 | 57.2 |" in text
     assert "| Liu et al. (paper) | 51.1 | 16.5 |" in text
     assert "| EON-Liu et al. (ours, val) | 6.0 ± 0.0 |" in text
+
+
+def test_the_liu_section_takes_its_own_seeds(monkeypatch):
+    calls = []
+    monkeypatch.setattr(study, "run", lambda *a, **k: calls.append(a[:3]) or _fake_run(*a, **k))
+    text = study.section_liu(argparse.Namespace(seeds=[0, 1, 2], epochs=24, liu_seeds=[0]), Path("unused"))
+    assert sorted({s for _, s, _ in calls}) == [0] and "seeds [0]" in text
