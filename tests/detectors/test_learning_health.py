@@ -4,7 +4,8 @@ Checks that a detector which runs but does not detect fails:
 - ground-truth boxes encoded by the box coder, resumed and post-processed by the detector's own
   stages score AP 1.0 (the decode/NMS/threshold/evaluation path loses nothing);
 - with the shipped procedural config's model and optimiser, a detector overfits two fixed rooms
-  (2048 points, no augmentation, 150 steps) to a high mAP@0.25 on those rooms;
+  (2048 points, no augmentation, 150 steps for VoteNet, 250 for EON-VoteNet) to a high mAP@0.25
+  on those rooms;
 - after that training, the votes of foreground seeds have moved towards their object centres.
 
 Thresholds, from measurements of exactly this setup (2 rooms, 150 steps, seed 0): VoteNet
@@ -13,11 +14,12 @@ before (its FPS centres over mostly-background votes miss most objects: 0.8% of 
 0.3 m of an object vs 3.1%), so 0.45 separates the two. Its median vote error falls to 0.65 of the
 seeds' distance to their centres (0.86 with 64 proposals), EON-VoteNet's to 0.755. EON-VoteNet
 starts later, because its orientation head has to learn before its region frames mean anything:
-on the same 2 rooms it reaches 0.025 / 0.174 / 0.346 at steps 50 / 100 / 150 (then 0.31-0.44
-up to step 300; measured with the closed C_4 kernel disposition, 2 threads, seed 0; before that
-change it was at 0.16 at step 150). Its threshold, 0.25, is under the measured 0.346 by the
-run-to-run spread seen between steps 150 and 300 and far above a model that does not learn
-(< 0.03). (On the 240 training rooms it is ahead of VoteNet from step 240 on: docs/results.md.)
+on the same 2 rooms it reaches 0.007 / 0.049 / 0.344 / 0.431 / 0.497 at steps 50 / 100 / 150 /
+200 / 250 (2 threads, seed 0, with the channels-last batch norm). Step 150 is on the steep part
+of that curve, where float-order differences move the result a lot (0.207 at step 150 in one
+fresh-clone CI run of the same code), so EON-VoteNet trains 250 steps. Its threshold, 0.25, is
+half the measured 0.497 and far above a model that does not learn (< 0.05). (On the 240
+training rooms it is ahead of VoteNet from step 240 on: docs/results.md.)
 """
 
 from __future__ import annotations
@@ -37,8 +39,8 @@ from eon.train.trainer import SeededScenes, Trainer, seed_everything
 
 OVERFIT_ROOMS = 2
 OVERFIT_POINTS = 2048
-OVERFIT_STEPS = 150
-OVERFIT_MAP = {"procedural_votenet": 0.45, "procedural_eon_votenet": 0.25}  # see the module docstring
+OVERFIT_STEPS = {"procedural_votenet": 150, "procedural_eon_votenet": 250}  # see the module docstring
+OVERFIT_MAP = {"procedural_votenet": 0.45, "procedural_eon_votenet": 0.25}
 
 
 def _overfit_config(name: str):
@@ -46,8 +48,8 @@ def _overfit_config(name: str):
         f"data.procedural.num_train_scenes={OVERFIT_ROOMS}", "data.procedural.num_val_scenes=1",
         f"data.num_points={OVERFIT_POINTS}",
         "data.augment.flip=false", "data.augment.flip_y=false", "data.augment.rotate_degrees=0",
-        f"train.batch_size={OVERFIT_ROOMS}", f"train.epochs={OVERFIT_STEPS}", "train.lr_decay_epochs=[]",
-        f"train.bn_momentum_step={OVERFIT_STEPS}", "train.log_every=1000", "train.device=cpu",
+        f"train.batch_size={OVERFIT_ROOMS}", f"train.epochs={OVERFIT_STEPS[name]}", "train.lr_decay_epochs=[]",
+        f"train.bn_momentum_step={OVERFIT_STEPS[name]}", "train.log_every=1000", "train.device=cpu",
     ])
 
 
