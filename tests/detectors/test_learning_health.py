@@ -8,11 +8,11 @@ Checks that a detector which runs but does not detect fails:
   on those rooms;
 - after that training, the votes of foreground seeds have moved towards their object centres.
 
-Thresholds, from measurements of exactly this setup (2 rooms, 150 steps, seed 0): VoteNet
+Thresholds, from measurements of exactly this setup (2 rooms, seed 0; VoteNet at 150 steps): VoteNet
 reaches mAP@0.25 0.60 with the shipped 256 proposals and 0.075 with the 64 proposals shipped
 before (its FPS centres over mostly-background votes miss most objects: 0.8% of proposals within
 0.3 m of an object vs 3.1%), so 0.45 separates the two. Its median vote error falls to 0.65 of the
-seeds' distance to their centres (0.86 with 64 proposals), EON-VoteNet's to 0.755. EON-VoteNet
+seeds' distance to their centres (0.86 with 64 proposals), EON-VoteNet's to 0.755 (at 150 steps). EON-VoteNet
 starts later, because its orientation head has to learn before its region frames mean anything:
 on the same 2 rooms it reaches 0.008 / 0.145 / 0.312 / 0.365 at steps 50 / 100 / 150 / 200
 with one thread (the suite's, tests/conftest.py) and 0.007 / 0.049 / 0.344 / 0.431 / 0.497 at
