@@ -14,13 +14,13 @@ before (its FPS centres over mostly-background votes miss most objects: 0.8% of 
 0.3 m of an object vs 3.1%), so 0.45 separates the two. Its median vote error falls to 0.65 of the
 seeds' distance to their centres (0.86 with 64 proposals), EON-VoteNet's to 0.755 (at 150 steps). EON-VoteNet
 starts later, because its orientation head has to learn before its region frames mean anything:
-on the same 2 rooms it reaches 0.008 / 0.145 / 0.312 / 0.365 at steps 50 / 100 / 150 / 200
-with one thread (the suite's, tests/conftest.py) and 0.007 / 0.049 / 0.344 / 0.431 / 0.497 at
-steps 50 / 100 / 150 / 200 / 250 with two (seed 0, channels-last batch norm, standalone runs).
-Inside one fresh-clone CI run of the suite it was 0.207 at step 150. Step 150 is on the steep
-part of the curve, where float-order differences move the result a lot, so EON-VoteNet trains
-250 steps. Its threshold, 0.25, is under every value measured from step 200 on and far above a
-model that does not learn (< 0.05). (On the 240
+trained exactly as here (one thread, the suite's: tests/conftest.py) it reaches 0.207 / 0.291 /
+0.451 at steps 150 / 200 / 250 (seed 0, channels-last batch norm; the same 0.207 inside a CI run
+of the suite, so the run is reproducible). Step 150 is on the steep part of the curve, where
+small numerical changes move the result a lot (0.346 there before the batch-norm layout change;
+runs that also evaluated every 50 steps went 0.145 / 0.312 / 0.365 at 100 / 150 / 200), so
+EON-VoteNet trains 250 steps. Its threshold, 0.25, is well under the measured 0.451 and far above
+a model that does not learn (< 0.05). (On the 240
 training rooms it is ahead of VoteNet from step 240 on: docs/results.md.)
 """
 
