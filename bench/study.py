@@ -13,7 +13,10 @@ re-running the script only trains what is missing; ``--sections`` picks what to 
 
 Several study processes may share one ``--out`` (one core each: ``OMP_NUM_THREADS=1``); a run
 being trained by one is waited for by the others (``<run>/.study.lock``; delete a lock left by a
-killed process to train that run again).
+killed process to train that run again: it resumes from its last checkpoint). On the 2-core
+machine of this repository's measurements one process with both cores gets more done: two
+one-thread trainings side by side took 2.1 s (EON-VoteNet) and 1.0-1.2 s (VoteNet) a step,
+against 0.88 s and about 0.4 s each in turn with two threads (demo configs).
 """
 
 from __future__ import annotations
