@@ -16,10 +16,9 @@ seeds' distance to their centres (0.86 with 64 proposals), EON-VoteNet's to 0.75
 starts later, because its orientation head has to learn before its region frames mean anything:
 trained exactly as here (one thread, the suite's: tests/conftest.py) it reaches 0.207 / 0.291 /
 0.451 at steps 150 / 200 / 250 (seed 0, channels-last batch norm; the same 0.207 inside a CI run
-of the suite, so the run is reproducible). Step 150 is on the steep part of the curve, where
-small numerical changes move the result a lot (0.346 there before the batch-norm layout change;
-runs that also evaluated every 50 steps went 0.145 / 0.312 / 0.365 at 100 / 150 / 200), so
-EON-VoteNet trains 250 steps. Its threshold, 0.25, is well under the measured 0.451 and far above
+of the suite, so the run is reproducible). Step 150 is on the steep, jumpy part of the curve:
+0.312 at step 151, and 0.346 at 150 before the batch-norm layout change. So EON-VoteNet trains
+250 steps. Its threshold, 0.25, is well under the measured 0.451 and far above
 a model that does not learn (< 0.05). (On the 240
 training rooms it is ahead of VoteNet from step 240 on: docs/results.md.)
 """
