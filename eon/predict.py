@@ -36,7 +36,6 @@ from eon.config import apply_overrides
 from eon.data.collate import collate_scenes
 from eon.data.custom import (
     PREDICTIONS_HEADER,
-    UNITS,
     boxes_from_scene,
     points_from_scene,
     points_to_scene,
@@ -210,8 +209,7 @@ def _predict_one(experiment, detector, input, out, rrd, ply, labels, score_thres
     if num_features is None:
         num_features = 3 if experiment.data.use_color else (1 if outdoor else custom.bin_features if custom else 0)
     units = custom.units if custom is not None else "m"
-    points, features = read_point_cloud(input, num_features=num_features, units=units,
-                                        metres_per_unit=UNITS[units])
+    points, features = read_point_cloud(input, num_features=num_features, units=units)
     if custom is not None:
         points = points_to_scene(points, custom.up_axis, custom.units)
     if not outdoor:

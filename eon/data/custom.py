@@ -45,7 +45,7 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from eon.data.classes import SYMMETRY_FOUR_FOLD, SYMMETRY_INFINITE, SYMMETRY_NONE, SYMMETRY_TWO_FOLD
-from eon.data.pointcloud_io import EXTENSIONS, read_point_cloud
+from eon.data.pointcloud_io import EXTENSIONS, UNITS, read_point_cloud
 from eon.data.prepare import _readable_cache, progress_line, write_cache
 from eon.data.scan2cad import prepared_scenes, read_cache
 from eon.data.scannet import instance_from_boxes
@@ -53,7 +53,6 @@ from eon.data.schema import make_scene
 
 SYMMETRY_WORDS = {"none": SYMMETRY_NONE, "2-fold": SYMMETRY_TWO_FOLD, "4-fold": SYMMETRY_FOUR_FOLD,
                   "round": SYMMETRY_INFINITE}
-UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}  # metres per unit
 UP_AXES = ("z", "y")
 SPLITS = ("train", "val", "test")
 COLUMNS = ("class", "cx", "cy", "cz", "dx", "dy", "dz", "yaw", "score")
@@ -445,8 +444,7 @@ def _prepare_scene(cloud: Path, label_path: Path, classes, symmetry, options: di
     except ValueError as err:  # not a text file
         parsed = LabelFile(np.zeros((0, 7)), np.zeros(0, np.int64), np.zeros(0), [], [str(err)])
     try:
-        points, features = read_point_cloud(cloud, num_features=options["bin_features"], units=options["units"],
-                                            metres_per_unit=_scale(options["units"]))
+        points, features = read_point_cloud(cloud, num_features=options["bin_features"], units=options["units"])
     except ValueError as err:
         return None, [str(err), *parsed.problems]
     points = points_to_scene(points, options["up_axis"], options["units"])

@@ -57,18 +57,20 @@ def load_numpy(path, kind: str = ".npy"):
 
 # float32 squared distances overflow near 1e19 and lose centimetres beyond ~1e5 m
 MAX_COORDINATE = 1e5
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}  # metres per unit
 
 
-def read_point_cloud(path, num_features: int = 0, units: str = "m",
-                     metres_per_unit: float = 1.0) -> tuple[np.ndarray, np.ndarray | None]:
+def read_point_cloud(path, num_features: int = 0, units: str = "m") -> tuple[np.ndarray, np.ndarray | None]:
     """Read a point cloud file: (points float32 [N,3], features float32 [N,F] or None).
 
     ``num_features`` is the F of a ``.bin`` file (its rows are 3 + F float32 values); the other
-    formats say their own width. ``units`` (e.g. "mm") and ``metres_per_unit`` (0.001) say what
-    the file's coordinates are: the distance limit applies in metres. Raises ValueError naming
+    formats say their own width. ``units`` (a key of ``UNITS``: "m", "cm", "mm") says what the
+    file's coordinates are: the distance limit applies in metres. Raises ValueError naming
     the file when it is missing, has an unknown extension, a bad size or shape, no points, or
     NaN/inf or too distant coordinates.
     """
+    if units not in UNITS:
+        raise ValueError(f"{path}: units must be one of {', '.join(UNITS)}, got {units!r}")
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in EXTENSIONS:
@@ -92,6 +94,7 @@ def read_point_cloud(path, num_features: int = 0, units: str = "m",
     if features is not None and not np.isfinite(features).all():
         raise ValueError(f"{path}: point features contain NaN/inf")
     largest = float(np.abs(points).max())
+    metres_per_unit = UNITS[units]
     if largest * metres_per_unit > MAX_COORDINATE:
         read_as = "m" if units == "m" else f"{units} ({largest * metres_per_unit:.3g} m)"
         raise ValueError(f"{path}: coordinates reach {largest:.3g} {read_as}; expected a cloud within "

@@ -174,10 +174,10 @@ def test_the_distance_limit_is_in_metres_whatever_the_file_units(tmp_path):
     room = np.random.default_rng(0).uniform(0, 2e5, size=(100, 3)).astype(np.float32)
     room[0, 0] = 2e5  # the farthest coordinate: 200 m
     np.save(tmp_path / "room_mm.npy", room)
-    points, _ = read_point_cloud(tmp_path / "room_mm.npy", units="mm", metres_per_unit=0.001)
+    points, _ = read_point_cloud(tmp_path / "room_mm.npy", units="mm")
     assert points.shape == (100, 3)
     with pytest.raises(ValueError, match=r"room_mm\.npy: coordinates reach 2e\+05 m;"):
         read_point_cloud(tmp_path / "room_mm.npy")  # the same file read as metres
     np.save(tmp_path / "far_mm.npy", room * 1000)
     with pytest.raises(ValueError, match=r"far_mm\.npy: coordinates reach 2e\+08 mm \(2e\+05 m\)"):
-        read_point_cloud(tmp_path / "far_mm.npy", units="mm", metres_per_unit=0.001)
+        read_point_cloud(tmp_path / "far_mm.npy", units="mm")
