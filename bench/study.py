@@ -107,7 +107,7 @@ def section_main(args, out) -> str:
     lines += [learning_curve(args, out), ""]
     lines += [main_verdict(runs, len(args.seeds)), ""]
     meta = runs["EON-VoteNet"][0]["_meta"], runs["VoteNet"][0]["_meta"]
-    lines.append(f"Budget per run: {meta[0]['steps']} steps (batch 8); training time EON-VoteNet "
+    lines.append(f"Budget per run: {meta[0]['steps']} steps (batch 8); time in training steps (from the training log) EON-VoteNet "
                  f"{meta[0]['train_seconds']:.0f} s, VoteNet {meta[1]['train_seconds']:.0f} s (seed {args.seeds[0]}).")
     lines.append("")
     return "\n".join(lines), runs
@@ -145,8 +145,8 @@ def section_liu(args, out) -> str:
     rows += [[f"{m} (paper)", f"{PAPER_TABLE1[m]['mAP']:.1f}", ""] for m in runs]
     lines += [table(["Method", "mAP@0.25", "mAP@0.5"], rows), ""]
     meta = runs["EON-Liu et al."][0]["_meta"], runs["Liu et al."][0]["_meta"]
-    lines.append(f"Budget per run: {meta[0]['steps']} steps (batch 8); training time EON-Liu et al. "
-                 f"{meta[0]['train_seconds']:.0f} s, Liu et al. {meta[1]['train_seconds']:.0f} s (seed {args.seeds[0]}).")
+    lines.append(f"Budget per run: {meta[0]['steps']} steps (batch 8); time in training steps (from the training log) EON-Liu et al. "
+                 f"{meta[0]['train_seconds']:.0f} s, Liu et al. {meta[1]['train_seconds']:.0f} s (seed {seeds[0]}).")
     lines.append("")
     return "\n".join(lines)
 

@@ -28,7 +28,7 @@ def run(config_name: str, seed: int, epochs: int, out: Path, overrides=()) -> di
     run_dir = out / f"{config_name}_s{seed}"
     result_file = run_dir / "study_eval.json"
     if result_file.is_file():
-        return json.loads(result_file.read_text())
+        return with_logged_time(json.loads(result_file.read_text()), run_dir)
     if REPORT_ONLY:
         raise NotRun(f"{config_name} seed {seed}")
     # several study processes may share --out: one trains a run, the others wait for its result
@@ -39,7 +39,7 @@ def run(config_name: str, seed: int, epochs: int, out: Path, overrides=()) -> di
         print(f"[study] waiting for another process to finish {run_dir}", flush=True)
         while not result_file.is_file():
             time.sleep(10)
-        return json.loads(result_file.read_text())
+        return with_logged_time(json.loads(result_file.read_text()), run_dir)
     config = load_experiment(config_name, [*overrides, *budget_overrides(config_name, seed, epochs)])
     tick = time.perf_counter()
     print(f"[study] training {config_name} seed {seed} ({epochs} epochs) in {run_dir}", flush=True)
@@ -47,9 +47,40 @@ def run(config_name: str, seed: int, epochs: int, out: Path, overrides=()) -> di
     seconds = time.perf_counter() - tick
     detector = load_detector(config, summary["checkpoint"])
     results = evaluate_splits(detector, config)
-    results["_meta"] = {"steps": summary["step"], "train_seconds": seconds, "seed": seed, "epochs": epochs}
+    results["_meta"] = {"steps": summary["step"], "train_seconds": seconds, "seed": seed, "epochs": epochs,
+                        "batch_size": config.train.batch_size}
     result_file.write_text(json.dumps(results, indent=1))
+    return with_logged_time(results, run_dir)
+
+
+def with_logged_time(results: dict, run_dir: Path) -> dict:
+    """``results`` with ``_meta.train_seconds`` taken from the run's training log when it has one:
+    the wall-clock time of a resumed run counts only its last part, the log counts every step."""
+    seconds = logged_training_seconds(run_dir / "metrics.jsonl", results.get("_meta", {}).get("batch_size", 8))
+    if seconds is not None and "_meta" in results:
+        results["_meta"]["train_seconds"] = seconds
     return results
+
+
+def logged_training_seconds(metrics_file: Path, batch_size: int) -> float | None:
+    """Seconds spent in training steps, from the throughput logged every few steps in
+    ``metrics.jsonl`` (steps re-run after a resume count once, at their last logged speed);
+    None without a log."""
+    if not metrics_file.is_file():
+        return None
+    speed = {}
+    for line in metrics_file.read_text().splitlines():
+        try:
+            record = json.loads(line)
+            speed[int(record["step"])] = float(record["scenes_per_s"])
+        except (ValueError, KeyError, TypeError):
+            continue  # a line cut by a killed process, or an evaluation record
+    seconds, previous = 0.0, 0
+    for step in sorted(speed):
+        if speed[step] > 0:
+            seconds += (step - previous) * batch_size / speed[step]
+        previous = step
+    return seconds if speed else None
 
 
 def budget_overrides(config_name: str, seed: int, epochs: int) -> list[str]:
