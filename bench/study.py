@@ -1,14 +1,14 @@
 """The paper's claims on the procedural benchmark -> docs/results.md.
 
 Trains every comparison of the paper's tables on procedural rooms under one fixed, stated budget
-(the procedural_* configs: 4096 points, a small KPConv backbone, 240 training rooms, ``--epochs``
-epochs), with the same seeds for both sides, evaluates on the validation rooms and on the
+(the procedural_* configs: 4096 points, a small KPConv backbone, 240 training rooms, their own 66
+epochs or ``--epochs``), with the same seeds for both sides, evaluates on the validation rooms and on the
 "unusual" split, and writes tables in the paper's layout with the paper's ScanNetV2/Scan2CAD
 numbers beside ours. Runs are resumable: a finished run (and its evaluation) is reused, so
 re-running the script only trains what is missing; ``--sections`` picks what to run.
 
     python bench/study.py                       # everything, 3 seeds for the main comparison
-    python bench/study.py --sections main --seeds 0 1 2 --epochs 6
+    python bench/study.py --sections main --seeds 0 1 2 --epochs 24   # a shorter schedule
     python bench/study.py --report-only         # rebuild docs/results.md from finished runs
 
 Several study processes may share one ``--out`` (one core each: ``OMP_NUM_THREADS=1``); a run
@@ -56,6 +56,8 @@ PAPER_MAP = {  # (mAP@0.25, mAP@0.5)
     "Oracle (seg.)": (65.3, 40.6), "Oracle (ori. and seg.)": (69.8, 47.0),
 }
 PAPER_OBJAUG = {"VoteNet": (49.7, 50.4), "EON-VoteNet": (53.6, 56.7)}  # mAP@0.25 (with, without)
+
+SHIPPED_EPOCHS = load_experiment("procedural_votenet").train.epochs
 
 SECTIONS = ("main", "ion", "suspension", "bins", "objaug", "oracles", "nocs", "liu")
 
@@ -239,7 +241,8 @@ def section_pairs(title: str, note: str, pairs, args, out, paper=None) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--epochs", type=int, default=6)
+    parser.add_argument("--epochs", type=int, help="epochs of every run, with the LR/BN schedule scaled "
+                        "to it (default: the procedural configs' own, %d)" % SHIPPED_EPOCHS)
     parser.add_argument("--liu-seeds", type=int, nargs="+", help="seeds of the Liu et al. section (default: "
                         "--seeds); its runs cost several times EON-VoteNet's")
     parser.add_argument("--sections", nargs="+", default=list(SECTIONS), choices=SECTIONS)
@@ -248,6 +251,7 @@ def main(argv=None) -> int:
     parser.add_argument("--outdoor-epochs", type=int, default=0, help="also run the outdoor comparison (bench/study_outdoor.py) for this many epochs")
     parser.add_argument("--report-only", action="store_true", help="write the tables from finished runs only")
     args = parser.parse_args(argv)
+    args.epochs = args.epochs or SHIPPED_EPOCHS
     study_runs.REPORT_ONLY = args.report_only
     parts = [HEADER.format(command=" ".join(["python bench/study.py", *(argv if argv is not None else sys.argv[1:])]),
                            epochs=args.epochs, seeds=args.seeds)]

@@ -28,7 +28,12 @@ def run(config_name: str, seed: int, epochs: int, out: Path, overrides=()) -> di
     run_dir = out / f"{config_name}_s{seed}"
     result_file = run_dir / "study_eval.json"
     if result_file.is_file():
-        return with_logged_time(json.loads(result_file.read_text()), run_dir)
+        results = json.loads(result_file.read_text())
+        trained = results.get("_meta", {}).get("epochs")
+        if trained is not None and trained != epochs:  # run folders are named by config and seed only
+            raise ValueError(f"{run_dir} holds a {trained}-epoch run, this study asks for {epochs} epochs: "
+                             "pass that --epochs or another --out")
+        return with_logged_time(results, run_dir)
     if REPORT_ONLY:
         raise NotRun(f"{config_name} seed {seed}")
     # several study processes may share --out: one trains a run, the others wait for its result

@@ -32,3 +32,16 @@ def test_a_run_without_a_log_keeps_its_wall_clock_time(tmp_path):
     assert with_logged_time(results, tmp_path)["_meta"]["train_seconds"] == 12.5
     _write_log(tmp_path / "metrics.jsonl", [{"step": 5, "scenes_per_s": 8.0}])
     assert with_logged_time(results, tmp_path)["_meta"]["train_seconds"] == 5.0
+
+
+def test_a_finished_run_of_another_length_is_refused(tmp_path):
+    import pytest
+
+    from bench.study_runs import run
+
+    run_dir = tmp_path / "procedural_votenet_s0"
+    run_dir.mkdir()
+    (run_dir / "study_eval.json").write_text(json.dumps({"val": {}, "_meta": {"epochs": 24, "steps": 720}}))
+    assert run("procedural_votenet", 0, 24, tmp_path)["_meta"]["steps"] == 720
+    with pytest.raises(ValueError, match="holds a 24-epoch run, this study asks for 66 epochs"):
+        run("procedural_votenet", 0, 66, tmp_path)
