@@ -133,22 +133,25 @@ LIU_CONFIGS = (("Liu et al.", "procedural_group_free"), ("EON-Liu et al.", "proc
 
 
 def section_liu(args, out) -> str:
-    """Liu et al. (Group-Free-3D) vs EON-Liu et al. on the VoteNet comparison's budget (same
-    rooms, epochs, batch and seeds; PointNet++ backbone, 128 queries, 2 decoder layers)."""
+    """Liu et al. (Group-Free-3D) vs EON-Liu et al., with VoteNet and EON-VoteNet trained on the
+    same budget beside them (same rooms, epochs, batch and seeds; PointNet++ backbone, 128
+    queries, 2 decoder layers)."""
     seeds = args.liu_seeds or args.seeds
-    runs = {m: [run(c, s, args.epochs, out) for s in seeds] for m, c in LIU_CONFIGS}
+    epochs = args.liu_epochs or args.epochs
+    runs = {m: [run(c, s, epochs, out) for s in seeds] for m, c in (*MAIN_CONFIGS, *LIU_CONFIGS)}
     lines = ["## Liu et al. vs EON-Liu et al. (paper Table 1)", "",
              f"Group-Free-3D (`procedural_group_free`: plain PointNet++, the authors' absolute position embeddings) "
              f"and EON-Liu et al. (`procedural_eon_group_free`: C_4, positional terms in each query's frame), "
-             f"on the same rooms, epochs and batch as the VoteNet comparison, seeds {list(seeds)}, mean ± std; "
-             "paper: ScanNetV2 val with Scan2CAD labels. AP@0.25 per class (percent).", "",
+             f"with VoteNet and EON-VoteNet on the same budget: {epochs} epochs, the same rooms and batch, "
+             f"seeds {list(seeds)}, mean ± std; paper: ScanNetV2 val with Scan2CAD labels. "
+             "AP@0.25 per class (percent).", "",
              per_class_table(runs), ""]
     rows = [map_row(f"{m} (ours, {split})", r, split) for split in ("val", "unusual") for m, r in runs.items()]
     rows += [[f"{m} (paper)", f"{PAPER_TABLE1[m]['mAP']:.1f}", ""] for m in runs]
     lines += [table(["Method", "mAP@0.25", "mAP@0.5"], rows), ""]
-    meta = runs["EON-Liu et al."][0]["_meta"], runs["Liu et al."][0]["_meta"]
-    lines.append(f"Budget per run: {meta[0]['steps']} steps (batch 8); time in training steps (from the training log) EON-Liu et al. "
-                 f"{meta[0]['train_seconds']:.0f} s, Liu et al. {meta[1]['train_seconds']:.0f} s (seed {seeds[0]}).")
+    seconds = ", ".join(f"{m} {runs[m][0]['_meta']['train_seconds']:.0f} s" for m in runs)
+    lines.append(f"Budget per run: {runs['EON-Liu et al.'][0]['_meta']['steps']} steps (batch 8); time in training "
+                 f"steps (from the training log, seed {seeds[0]}): {seconds}.")
     lines.append("")
     return "\n".join(lines)
 
@@ -180,7 +183,7 @@ def learning_curve(args, out) -> str:
     for method, name in MAIN_CONFIGS:
         by_step = {}
         for seed in args.seeds:
-            for record in eval_history(out / f"{name}_s{seed}"):
+            for record in eval_history(out / study_runs.run_name(name, seed, args.epochs)):
                 by_step.setdefault(record["step"], []).append(record["results"])
         curves[method] = by_step
     steps = sorted(set().union(*(c.keys() for c in curves.values())))
@@ -209,7 +212,7 @@ def section_contract(args, out) -> str:
     rows = []
     for method, name in (("VoteNet", "procedural_votenet"), ("EON-VoteNet", "procedural_eon_votenet")):
         config = load_experiment(name)
-        checkpoint = out / f"{name}_s{args.seeds[0]}" / "checkpoints" / "last.pt"
+        checkpoint = out / study_runs.run_name(name, args.seeds[0], args.epochs) / "checkpoints" / "last.pt"
         report = verify(load_detector(config, checkpoint), probe_batch(config, 2), 4)
         rows.append([method, f"{report.worst:.1e}", "yes" if report.passed else "no", f"{100 * report.object_size_change:.1f}%"])
     header = ["Method (trained, seed %d)" % args.seeds[0], "worst deviation under C_4", "exact", "box-size change, object turned in place"]
@@ -245,6 +248,8 @@ def main(argv=None) -> int:
                         "to it (default: the procedural configs' own, %d)" % SHIPPED_EPOCHS)
     parser.add_argument("--liu-seeds", type=int, nargs="+", help="seeds of the Liu et al. section (default: "
                         "--seeds); its runs cost several times EON-VoteNet's")
+    parser.add_argument("--liu-epochs", type=int, help="epochs of the Liu et al. section, whose VoteNet and "
+                        "EON-VoteNet rows are trained on the same budget (default: --epochs)")
     parser.add_argument("--sections", nargs="+", default=list(SECTIONS), choices=SECTIONS)
     parser.add_argument("--out", type=Path, default=REPO / "runs" / "study")
     parser.add_argument("--results", type=Path, default=REPO / "docs" / "results.md")

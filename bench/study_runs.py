@@ -25,14 +25,14 @@ class NotRun(Exception):
 def run(config_name: str, seed: int, epochs: int, out: Path, overrides=()) -> dict:
     """Train (or reuse) one run and return its evaluation on every eval split (``overrides``:
     extra key=value settings, applied before the budget's)."""
-    run_dir = out / f"{config_name}_s{seed}"
+    run_dir = out / run_name(config_name, seed, epochs)
     result_file = run_dir / "study_eval.json"
     if result_file.is_file():
         results = json.loads(result_file.read_text())
         trained = results.get("_meta", {}).get("epochs")
         if trained is not None and trained != epochs:  # run folders are named by config and seed only
             raise ValueError(f"{run_dir} holds a {trained}-epoch run, this study asks for {epochs} epochs: "
-                             "pass that --epochs or another --out")
+                             f"rename the folder to {run_name(config_name, seed, trained)} or pass another --out")
         return with_logged_time(results, run_dir)
     if REPORT_ONLY:
         raise NotRun(f"{config_name} seed {seed}")
@@ -86,6 +86,14 @@ def logged_training_seconds(metrics_file: Path, batch_size: int) -> float | None
             seconds += (step - previous) * batch_size / speed[step]
         previous = step
     return seconds if speed else None
+
+
+def run_name(config_name: str, seed: int, epochs: int) -> str:
+    """The run's folder name: ``CONFIG_sSEED`` at the config's own epochs, ``CONFIG_eEPOCHS_sSEED``
+    at another budget (so one study folder can hold both)."""
+    if epochs == load_experiment(config_name).train.epochs:
+        return f"{config_name}_s{seed}"
+    return f"{config_name}_e{epochs}_s{seed}"
 
 
 def budget_overrides(config_name: str, seed: int, epochs: int) -> list[str]:

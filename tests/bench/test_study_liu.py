@@ -1,4 +1,4 @@
-"""bench/study.py's 'Liu et al. vs EON-Liu et al.' section: ours per class beside the paper's row."""
+"""bench/study.py's 'Liu et al. vs EON-Liu et al.' section: ours per class beside the paper's rows, VoteNet on the same budget."""
 
 import argparse
 from pathlib import Path
@@ -15,10 +15,11 @@ def _fake_run(config, seed, epochs, out, overrides=()):
 def test_the_liu_section_puts_the_paper_rows_beside_ours(monkeypatch):
     calls = []
     monkeypatch.setattr(study, "run", lambda *a, **k: calls.append(a[:3]) or _fake_run(*a, **k))
-    args = argparse.Namespace(seeds=[0, 1], epochs=66, liu_seeds=None)
+    args = argparse.Namespace(seeds=[0, 1], epochs=66, liu_seeds=None, liu_epochs=None)
     text = study.section_liu(args, Path("unused"))
     assert text.startswith("## Liu et al. vs EON-Liu et al.")
-    assert {c for c, _, _ in calls} == {"procedural_group_free", "procedural_eon_group_free"}
+    assert {c for c, _, _ in calls} == {"procedural_group_free", "procedural_eon_group_free",
+                                       "procedural_votenet", "procedural_eon_votenet"}
     assert all(epochs == 66 for _, _, epochs in calls) and sorted({s for _, s, _ in calls}) == [0, 1]
     assert "| EON-Liu et al. (paper) | 63.5 | 27.6 | 33.4 | 38.3 | 89.9 | 50.6 | 35.6 | 71.0 | 66.1 | 96.0 | 57.2 |" in text
     assert "| Liu et al. (paper) | 51.1 | 16.5 |" in text
@@ -28,5 +29,7 @@ def test_the_liu_section_puts_the_paper_rows_beside_ours(monkeypatch):
 def test_the_liu_section_takes_its_own_seeds(monkeypatch):
     calls = []
     monkeypatch.setattr(study, "run", lambda *a, **k: calls.append(a[:3]) or _fake_run(*a, **k))
-    text = study.section_liu(argparse.Namespace(seeds=[0, 1, 2], epochs=24, liu_seeds=[0]), Path("unused"))
+    text = study.section_liu(argparse.Namespace(seeds=[0, 1, 2], epochs=66, liu_seeds=[0], liu_epochs=24), Path("unused"))
     assert sorted({s for _, s, _ in calls}) == [0] and "seeds [0]" in text
+    assert {e for _, _, e in calls} == {24} and "24 epochs" in text  # VoteNet's rows on the Liu budget too
+    assert "| VoteNet (paper) | 27.4 |" in text
