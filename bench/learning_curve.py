@@ -4,8 +4,8 @@ from the eval files of the runs `bench/study.py` trained, as a rerun recording a
     python bench/learning_curve.py --runs runs/study    # -> docs/learning_curve.png, runs/learning_curve.rrd
     python bench/learning_curve.py --runs runs/study --png curves.png --rrd curves.rrd
 
-Runs are the folders ``<config>_s<seed>`` of the main comparison (`bench.study.MAIN_CONFIGS`),
-every seed found; each point is the mean over the seeds evaluated at that step. The PNG is
+Runs are the folders ``<config>_s<seed>`` of the main comparison (`bench.study.MAIN_CONFIGS`;
+``<config>_e<epochs>_s<seed>`` with ``--epochs`` other than the configs' own), every seed found; each point is the mean over the seeds evaluated at that step. The PNG is
 rendered by the rerun viewer (dashboards/screenshot.py: Xvfb + Vulkan, nothing installed here).
 """
 
@@ -19,7 +19,8 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from bench.screenshots import check_size  # noqa: E402
-from bench.study import MAIN_CONFIGS  # noqa: E402
+from bench.study import MAIN_CONFIGS, SHIPPED_EPOCHS  # noqa: E402
+from bench.study_runs import run_name  # noqa: E402
 from dashboards.curves import write_learning_curves  # noqa: E402
 from dashboards.screenshot import render  # noqa: E402
 
@@ -27,12 +28,15 @@ from dashboards.screenshot import render  # noqa: E402
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", type=Path, required=True, help="the study's output folder (bench/study.py --out)")
+    parser.add_argument("--epochs", type=int, help="the study's --epochs (default: the configs' own)")
     parser.add_argument("--png", type=Path, default=REPO / "docs" / "learning_curve.png")
     parser.add_argument("--rrd", type=Path, default=REPO / "runs" / "learning_curve.rrd", help="the recording")
     args = parser.parse_args(argv)
-    runs = {method: sorted(args.runs.glob(f"{name}_s*")) for method, name in MAIN_CONFIGS}
+    epochs = args.epochs or SHIPPED_EPOCHS
+    patterns = {method: run_name(name, "*", epochs) for method, name in MAIN_CONFIGS}  # type: ignore[arg-type]
+    runs = {method: sorted(args.runs.glob(pattern)) for method, pattern in patterns.items()}
     if not any(runs.values()):
-        raise SystemExit(f"learning_curve: no runs {', '.join(n + '_s*' for _, n in MAIN_CONFIGS)} in {args.runs}")
+        raise SystemExit(f"learning_curve: no runs {', '.join(patterns.values())} in {args.runs}")
     curves = write_learning_curves(args.rrd, runs)
     for method, by_split in curves.items():
         for split, curve in by_split.items():

@@ -200,7 +200,8 @@ def learning_curve(args, out) -> str:
     header = ["step", *(f"{m} {split}" for split in ("val", "unusual") for m, _ in MAIN_CONFIGS)]
     runs = out.resolve().relative_to(REPO) if out.resolve().is_relative_to(REPO) else out
     picture = ("![val and unusual mAP@0.25 vs training step, VoteNet and EON-VoteNet](learning_curve.png)\n\n"
-               f"(drawn from the runs' eval files by `python bench/learning_curve.py --runs {runs}`)")
+               f"(drawn from the runs' eval files by `python bench/learning_curve.py --runs {runs}"
+               f"{'' if args.epochs == SHIPPED_EPOCHS else f' --epochs {args.epochs}'}`)")
     return f"Learning curve (mAP@0.25, percent, during training):\n\n{table(header, rows)}\n\n{picture}"
 
 
