@@ -326,8 +326,8 @@ and 40 rooms of the "unusual" split (objects at orientations unusual for the lay
 `configs/procedural_eon_votenet.yaml`, {epochs} epochs at batch 8, seeds {seeds}. Both sides of
 every comparison share data, seeds, schedule and budget; nothing was tuned for either side. The
 paper's numbers are for ScanNetV2 with Scan2CAD labels at full scale (180 epochs, 40k points) and
-are printed beside ours for the shape of each claim, not as a target: under an hour of one CPU core
-per model is a tiny fraction of the paper's training, so absolute values are far lower.
+are printed beside ours for the shape of each claim, not as a target: at most about an hour of two CPU
+cores per model is a tiny fraction of the paper's training, so absolute values are far lower.
 
 """
 
