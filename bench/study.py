@@ -147,8 +147,10 @@ def section_liu(args, out) -> str:
              "AP@0.25 per class (percent).", "",
              per_class_table(runs), ""]
     rows = [map_row(f"{m} (ours, {split})", r, split) for split in ("val", "unusual") for m, r in runs.items()]
-    rows += [[f"{m} (paper)", f"{PAPER_TABLE1[m]['mAP']:.1f}", ""] for m in runs]
+    rows += [[f"{m} (paper)", f"{PAPER_TABLE1[m]['mAP']:.1f}", f"{PAPER_MAP[m][1]:.1f}" if m in PAPER_MAP else ""]
+             for m in runs]
     lines += [table(["Method", "mAP@0.25", "mAP@0.5"], rows), ""]
+    lines += [main_verdict(runs, len(seeds), "EON-Liu et al.", "Liu et al."), ""]
     seconds = ", ".join(f"{m} {runs[m][0]['_meta']['train_seconds']:.0f} s" for m in runs)
     lines.append(f"Budget per run: {runs['EON-Liu et al.'][0]['_meta']['steps']} steps (batch 8); time in training "
                  f"steps (from the training log, seed {seeds[0]}): {seconds}.")
@@ -156,21 +158,21 @@ def section_liu(args, out) -> str:
     return "\n".join(lines)
 
 
-def main_verdict(runs: dict, num_seeds: int) -> str:
-    """The paper's two main claims, read off this section's numbers (mean over seeds)."""
+def main_verdict(runs: dict, num_seeds: int, eon: str = "EON-VoteNet", plain: str = "VoteNet") -> str:
+    """The paper's two main claims for the pair (``eon``, ``plain``), read off this section's
+    numbers (mean over seeds)."""
     def mean(method, split, key="mAP@0.25"):
         return 100 * statistics.mean(r[split][key] for r in runs[method])
 
     lines = ["Read off the tables above (mean over %d seed%s; with one seed, differences of a few points "
              "are within seed noise):" % (num_seeds, "" if num_seeds == 1 else "s")]
-    for split, claim in (("val", "EON-VoteNet beats VoteNet (Table 1)"),
-                         ("unusual", "EON-VoteNet beats VoteNet on unusual object orientations")):
-        gaps = [mean("EON-VoteNet", split, k) - mean("VoteNet", split, k) for k in ("mAP@0.25", "mAP@0.5")]
+    for split, claim in (("val", f"{eon} beats {plain} (Table 1)"),
+                         ("unusual", f"{eon} beats {plain} on unusual object orientations")):
+        gaps = [mean(eon, split, k) - mean(plain, split, k) for k in ("mAP@0.25", "mAP@0.5")]
         holds = "holds" if min(gaps) > 0 else ("does not hold" if max(gaps) < 0 else "mixed")
-        lines.append(f"- {claim}: {holds} here, EON - VoteNet = {gaps[0]:+.1f} mAP@0.25, {gaps[1]:+.1f} mAP@0.5.")
-    drops = {m: mean(m, "val") - mean(m, "unusual") for m in runs}
-    lines.append(f"- Drop from val to unusual rooms (mAP@0.25): VoteNet {drops['VoteNet']:.1f}, "
-                 f"EON-VoteNet {drops['EON-VoteNet']:.1f}.")
+        lines.append(f"- {claim}: {holds} here, {eon} - {plain} = {gaps[0]:+.1f} mAP@0.25, {gaps[1]:+.1f} mAP@0.5.")
+    drops = {m: mean(m, "val") - mean(m, "unusual") for m in (plain, eon)}
+    lines.append(f"- Drop from val to unusual rooms (mAP@0.25): {plain} {drops[plain]:.1f}, {eon} {drops[eon]:.1f}.")
     return "\n".join(lines)
 
 

@@ -33,3 +33,10 @@ def test_the_liu_section_takes_its_own_seeds(monkeypatch):
     assert sorted({s for _, s, _ in calls}) == [0] and "seeds [0]" in text
     assert {e for _, _, e in calls} == {24} and "24 epochs" in text  # VoteNet's rows on the Liu budget too
     assert "| VoteNet (paper) | 27.4 |" in text
+
+
+def test_the_liu_section_reads_the_claims_off_its_own_pair(monkeypatch):
+    monkeypatch.setattr(study, "run", _fake_run)
+    text = study.section_liu(argparse.Namespace(seeds=[0], epochs=24, liu_seeds=None, liu_epochs=None), Path("unused"))
+    assert "- EON-Liu et al. beats Liu et al. (Table 1): mixed here, EON-Liu et al. - Liu et al. = +5.0 mAP@0.25, +0.0 mAP@0.5." in text
+    assert "| VoteNet (paper) | 50.4 | 28.3 |" in text and "| Liu et al. (paper) | 52.4 |  |" in text
