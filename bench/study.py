@@ -94,7 +94,10 @@ def curve_overrides(epochs: int) -> list[str]:
 
 
 def section_main(args, out) -> str:
-    runs = {m: [run(c, s, args.epochs, out, curve_overrides(args.epochs)) for s in args.seeds] for m, c in MAIN_CONFIGS}
+    runs = {m: [] for m, _ in MAIN_CONFIGS}
+    for seed in args.seeds:  # seed by seed: a study cut short leaves whole pairs to report
+        for method, config in MAIN_CONFIGS:
+            runs[method].append(run(config, seed, args.epochs, out, curve_overrides(args.epochs)))
     lines = ["## EON-VoteNet vs VoteNet (paper Table 1)", ""]
     lines.append(f"Ours: procedural rooms, mean ± std over seeds {list(args.seeds)}; paper: ScanNetV2 val with "
                  "Scan2CAD labels. AP@0.25 per class (percent).")
