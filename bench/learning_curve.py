@@ -5,7 +5,8 @@ from the eval files of the runs `bench/study.py` trained, as a rerun recording a
     python bench/learning_curve.py --runs runs/study --png curves.png --rrd curves.rrd
 
 Runs are the folders ``<config>_s<seed>`` of the main comparison (`bench.study.MAIN_CONFIGS`;
-``<config>_e<epochs>_s<seed>`` with ``--epochs`` other than the configs' own), every seed found; each point is the mean over the seeds evaluated at that step. The PNG is
+``<config>_e<epochs>_s<seed>`` with ``--epochs`` other than the configs' own), every seed
+found; each point is the mean over the seeds evaluated at that step. The PNG is
 rendered by the rerun viewer (dashboards/screenshot.py: Xvfb + Vulkan, nothing installed here).
 """
 
@@ -33,7 +34,7 @@ def main(argv=None) -> int:
     parser.add_argument("--rrd", type=Path, default=REPO / "runs" / "learning_curve.rrd", help="the recording")
     args = parser.parse_args(argv)
     epochs = args.epochs or SHIPPED_EPOCHS
-    patterns = {method: run_name(name, "*", epochs) for method, name in MAIN_CONFIGS}  # type: ignore[arg-type]
+    patterns = {method: run_name(name, "*", epochs) for method, name in MAIN_CONFIGS}
     runs = {method: sorted(args.runs.glob(pattern)) for method, pattern in patterns.items()}
     if not any(runs.values()):
         raise SystemExit(f"learning_curve: no runs {', '.join(patterns.values())} in {args.runs}")

@@ -27,16 +27,21 @@ def run(config_name: str, seed: int, epochs: int, out: Path, overrides=()) -> di
     extra key=value settings, applied before the budget's)."""
     run_dir = out / run_name(config_name, seed, epochs)
     result_file = run_dir / "study_eval.json"
-    if result_file.is_file():
-        results = json.loads(result_file.read_text())
-        trained = results.get("_meta", {}).get("epochs")
-        if trained is not None and trained != epochs:  # run folders are named by config and seed only
-            raise ValueError(f"{run_dir} holds a {trained}-epoch run, this study asks for {epochs} epochs: "
-                             f"rename the folder to {run_name(config_name, seed, trained)} or pass another --out")
-        return with_logged_time(results, run_dir)
-    if REPORT_ONLY:
-        raise NotRun(f"{config_name} seed {seed}")
-    # several study processes may share --out: one trains a run, the others wait for its result
+    if not result_file.is_file():
+        if REPORT_ONLY:
+            raise NotRun(f"{config_name} seed {seed}")
+        _train_or_wait(config_name, seed, epochs, run_dir, result_file, overrides)
+    results = json.loads(result_file.read_text())
+    trained = results.get("_meta", {}).get("epochs")
+    if trained is not None and trained != epochs:  # a folder of a study that named runs by config and seed only
+        raise ValueError(f"{run_dir} holds a {trained}-epoch run, this study asks for {epochs} epochs: "
+                         f"rename the folder to {run_name(config_name, seed, trained)} or pass another --out")
+    return with_logged_time(results, run_dir)
+
+
+def _train_or_wait(config_name, seed, epochs, run_dir: Path, result_file: Path, overrides) -> None:
+    """Train the run and write ``result_file``, or wait for the process that is training it
+    (several study processes may share --out)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     try:
         os.close(os.open(run_dir / ".study.lock", os.O_CREAT | os.O_EXCL | os.O_WRONLY))
@@ -44,18 +49,17 @@ def run(config_name: str, seed: int, epochs: int, out: Path, overrides=()) -> di
         print(f"[study] waiting for another process to finish {run_dir}", flush=True)
         while not result_file.is_file():
             time.sleep(10)
-        return with_logged_time(json.loads(result_file.read_text()), run_dir)
+        return
     config = load_experiment(config_name, [*overrides, *budget_overrides(config_name, seed, epochs)])
     tick = time.perf_counter()
     print(f"[study] training {config_name} seed {seed} ({epochs} epochs) in {run_dir}", flush=True)
     summary = train(config, run_dir, resume="auto")
-    seconds = time.perf_counter() - tick
+    seconds = time.perf_counter() - tick  # the wall clock: kept only for a run without a training log
     detector = load_detector(config, summary["checkpoint"])
     results = evaluate_splits(detector, config)
     results["_meta"] = {"steps": summary["step"], "train_seconds": seconds, "seed": seed, "epochs": epochs,
                         "batch_size": config.train.batch_size}
     result_file.write_text(json.dumps(results, indent=1))
-    return with_logged_time(results, run_dir)
 
 
 def with_logged_time(results: dict, run_dir: Path) -> dict:
@@ -79,7 +83,7 @@ def logged_training_seconds(metrics_file: Path, batch_size: int) -> float | None
             record = json.loads(line)
             speed[int(record["step"])] = float(record["scenes_per_s"])
         except (ValueError, KeyError, TypeError):
-            continue  # a line cut by a killed process, or an evaluation record
+            continue  # a line cut by a killed process
     seconds, previous = 0.0, 0
     for step in sorted(speed):
         if speed[step] > 0:
@@ -88,9 +92,9 @@ def logged_training_seconds(metrics_file: Path, batch_size: int) -> float | None
     return seconds if speed else None
 
 
-def run_name(config_name: str, seed: int, epochs: int) -> str:
+def run_name(config_name: str, seed: int | str, epochs: int) -> str:
     """The run's folder name: ``CONFIG_sSEED`` at the config's own epochs, ``CONFIG_eEPOCHS_sSEED``
-    at another budget (so one study folder can hold both)."""
+    at another budget (so one study folder can hold both); ``seed="*"`` gives a glob of every seed."""
     if epochs == load_experiment(config_name).train.epochs:
         return f"{config_name}_s{seed}"
     return f"{config_name}_e{epochs}_s{seed}"

@@ -3,6 +3,8 @@
 import argparse
 from pathlib import Path
 
+import pytest
+
 import bench.study as study
 
 
@@ -16,8 +18,6 @@ def test_the_main_comparison_trains_pair_by_pair(monkeypatch):
         return {"val": {}, "unusual": {}, "_meta": {"steps": 1980, "train_seconds": 60.0, "seed": seed}}
 
     monkeypatch.setattr(study, "run", stop_after_three)
-    try:
+    with pytest.raises(study.NotRun):
         study.section_main(argparse.Namespace(seeds=[0, 1, 2], epochs=66), Path("unused"))
-    except study.NotRun:
-        pass
     assert calls == [("procedural_votenet", 0), ("procedural_eon_votenet", 0), ("procedural_votenet", 1)]

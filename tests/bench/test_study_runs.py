@@ -34,25 +34,24 @@ def test_a_run_without_a_log_keeps_its_wall_clock_time(tmp_path):
     assert with_logged_time(results, tmp_path)["_meta"]["train_seconds"] == 5.0
 
 
-def test_a_finished_run_of_another_length_is_refused(tmp_path):
+def test_a_finished_run_of_another_length_is_refused(tmp_path, monkeypatch):
     import pytest
 
     import bench.study_runs as study_runs
 
     # a folder named as a 66-epoch run (the config's own) that holds a 24-epoch run, as older
     # studies named every run; REPORT_ONLY keeps a wrong lookup from training anything
+    monkeypatch.setattr(study_runs, "REPORT_ONLY", True)
     run_dir = tmp_path / "procedural_votenet_s0"
     run_dir.mkdir()
     (run_dir / "study_eval.json").write_text(json.dumps({"val": {}, "_meta": {"epochs": 24, "steps": 720}}))
-    study_runs.REPORT_ONLY = True
-    try:
-        with pytest.raises(ValueError, match="holds a 24-epoch run, this study asks for 66 epochs: rename the "
-                                             "folder to procedural_votenet_e24_s0"):
-            study_runs.run("procedural_votenet", 0, 66, tmp_path)
-        (run_dir.rename(tmp_path / "procedural_votenet_e24_s0"))
-        assert study_runs.run("procedural_votenet", 0, 24, tmp_path)["_meta"]["steps"] == 720
-    finally:
-        study_runs.REPORT_ONLY = False
+    with pytest.raises(ValueError, match="holds a 24-epoch run, this study asks for 66 epochs: rename the "
+                                         "folder to procedural_votenet_e24_s0"):
+        study_runs.run("procedural_votenet", 0, 66, tmp_path)
+    run_dir.rename(tmp_path / "procedural_votenet_e24_s0")
+    assert study_runs.run("procedural_votenet", 0, 24, tmp_path)["_meta"]["steps"] == 720
+    with pytest.raises(study_runs.NotRun):  # nothing at 66 epochs now, and nothing is trained
+        study_runs.run("procedural_votenet", 0, 66, tmp_path)
 
 
 def test_runs_at_another_budget_get_their_own_folder():
