@@ -6,7 +6,9 @@ from the eval files of the runs `bench/study.py` trained, as a rerun recording a
 
 Runs are the folders ``<config>_s<seed>`` of the main comparison (`bench.study.MAIN_CONFIGS`;
 ``<config>_e<epochs>_s<seed>`` with ``--epochs`` other than the configs' own), every seed
-found; each point is the mean over the seeds evaluated at that step. The PNG is
+found; each point is the mean over the seeds evaluated at that step. Where the study continued a
+run past the budget (``<run>_to<epochs>``, `bench/study.py --extend-epochs`), the continuation's
+folder stands for it: its curve is the run's and goes on past the budget. The PNG is
 rendered by the rerun viewer (dashboards/screenshot.py: Xvfb + Vulkan, nothing installed here).
 """
 
@@ -26,18 +28,34 @@ from dashboards.curves import write_learning_curves  # noqa: E402
 from dashboards.screenshot import render  # noqa: E402
 
 
+def study_run_dirs(runs: Path, epochs: int, extend_epochs: int) -> dict[str, list[Path]]:
+    """{method: the run folders of its seeds}, each run's continuation past the budget standing
+    for it when the study trained one."""
+    found = {}
+    for method, name in MAIN_CONFIGS:
+        found[method] = []
+        for run_dir in sorted(runs.glob(run_name(name, "*", epochs))):
+            if not run_dir.name.rsplit("_s", 1)[1].isdigit():
+                continue  # a continuation: it stands for its run below
+            continuation = run_dir.with_name(f"{run_dir.name}_to{extend_epochs}")
+            found[method].append(continuation if (continuation / "study_eval.json").is_file() else run_dir)
+    return found
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", type=Path, required=True, help="the study's output folder (bench/study.py --out)")
     parser.add_argument("--epochs", type=int, help="the study's --epochs (default: the configs' own)")
+    parser.add_argument("--extend-epochs", type=int, default=round(SHIPPED_EPOCHS * 4 / 3),
+                        help="the study's --extend-epochs: runs continued to it are drawn to their end (default %(default)s)")
     parser.add_argument("--png", type=Path, default=REPO / "docs" / "learning_curve.png")
     parser.add_argument("--rrd", type=Path, default=REPO / "runs" / "learning_curve.rrd", help="the recording")
     args = parser.parse_args(argv)
     epochs = args.epochs or SHIPPED_EPOCHS
-    patterns = {method: run_name(name, "*", epochs) for method, name in MAIN_CONFIGS}
-    runs = {method: sorted(args.runs.glob(pattern)) for method, pattern in patterns.items()}
+    runs = study_run_dirs(args.runs, epochs, args.extend_epochs)
     if not any(runs.values()):
-        raise SystemExit(f"learning_curve: no runs {', '.join(patterns.values())} in {args.runs}")
+        patterns = ", ".join(run_name(name, "*", epochs) for _, name in MAIN_CONFIGS)
+        raise SystemExit(f"learning_curve: no runs {patterns} in {args.runs}")
     curves = write_learning_curves(args.rrd, runs)
     for method, by_split in curves.items():
         for split, curve in by_split.items():

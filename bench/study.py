@@ -11,6 +11,10 @@ re-running the script only trains what is missing; ``--sections`` picks what to 
     python bench/study.py --sections main --seeds 0 1 2 --epochs 24   # a shorter schedule
     python bench/study.py --report-only         # rebuild docs/results.md from finished runs
 
+The main comparison also continues each seed's VoteNet from the budget to ``--extend-epochs``
+(default 4/3 of it) at the schedule's last LR, in a folder of its own: whether VoteNet's curve
+has flattened at the budget is read off that table, not guessed from the curve's slope.
+
 Several study processes may share one ``--out`` (one core each: ``OMP_NUM_THREADS=1``); a run
 being trained by one is waited for by the others (``<run>/.study.lock``; delete a lock left by a
 killed process to train that run again: it resumes from its last checkpoint). On the 2-core
@@ -31,7 +35,7 @@ sys.path.insert(0, str(REPO))
 
 import bench.study_runs as study_runs  # noqa: E402
 from bench.performance import BLOCK_START  # noqa: E402
-from bench.study_runs import NotRun, run  # noqa: E402
+from bench.study_runs import NotRun, extend, run  # noqa: E402
 from eon.experiment import load_experiment  # noqa: E402
 from eon.pipeline import load_detector  # noqa: E402
 
@@ -110,6 +114,8 @@ def section_main(args, out) -> str:
     lines += [table(["Method", "mAP@0.25", "mAP@0.5"], rows), ""]
     lines += [section_contract(args, out), ""]
     lines += [learning_curve(args, out), ""]
+    if args.extend_epochs:
+        lines += [continuation(args, out), ""]
     lines += [main_verdict(runs, len(args.seeds)), ""]
     meta = runs["EON-VoteNet"][0]["_meta"], runs["VoteNet"][0]["_meta"]
     lines.append(f"Budget per run: {meta[0]['steps']} steps (batch 8); time in training steps (from the training log) EON-VoteNet "
@@ -210,6 +216,44 @@ def learning_curve(args, out) -> str:
     return f"Learning curve (mAP@0.25, percent, during training):\n\n{table(header, rows)}\n\n{picture}"
 
 
+def continuation(args, out) -> str:
+    """VoteNet continued past the budget to ``--extend-epochs`` at the schedule's last LR, after
+    the pairs (`study_runs.extend`): does its learning curve still climb at the budget? A table
+    of mAP at the budget and at each evaluation after it, mean over the seeds continued."""
+    from dashboards.curves import eval_history
+
+    config = dict(MAIN_CONFIGS)["VoteNet"]
+    histories, missing = {}, []
+    for seed in args.seeds:
+        try:
+            extend(config, seed, args.epochs, args.extend_epochs, out, curve_overrides(args.epochs))
+        except NotRun:
+            missing.append(seed)
+            continue
+        name = study_runs.run_name(config, seed, args.epochs)
+        budget = max(r["step"] for r in eval_history(out / name))
+        histories[seed] = [r for r in eval_history(out / f"{name}_to{args.extend_epochs}") if r["step"] >= budget]
+    title = (f"VoteNet continued from {args.epochs} to {args.extend_epochs} epochs at the schedule's last LR "
+             f"(`bench/study.py --extend-epochs`)")
+    if not histories:
+        return f"{title}: not run yet (seeds {missing})."
+    steps = sorted({r["step"] for h in histories.values() for r in h})
+    rows = []
+    for step in steps:
+        results = [r["results"] for h in histories.values() for r in h if r["step"] == step]
+        rows.append([f"{step}{' (budget)' if step == steps[0] else ''}",
+                     *(mean_std([r[split][key] for r in results]) for split in ("val", "unusual")
+                       for key in ("mAP@0.25", "mAP@0.5"))])
+    header = ["step", "val mAP@0.25", "val mAP@0.5", "unusual mAP@0.25", "unusual mAP@0.5"]
+    seeds = sorted(histories)
+    note = f"Seeds {seeds}" + (f"; not run yet for seeds {missing}." if missing else ".")
+    first, last = ([r["results"] for h in histories.values() for r in h if r["step"] == s] for s in (steps[0], steps[-1]))
+    change = ", ".join(f"{split} {100 * (statistics.mean(r[split]['mAP@0.25'] for r in last) - statistics.mean(r[split]['mAP@0.25'] for r in first)):+.1f}"
+                       for split in ("val", "unusual"))
+    return (f"{title}. {note}\n\n{table(header, rows)}\n\nmAP@0.25 from step {steps[0]} to {steps[-1]} "
+            f"(mean over the seeds continued): {change}.")
+
+
 def section_contract(args, out) -> str:
     """The trained models' equivariance (scene rotated by C_4) and object-level figure (one object
     turned in place by non-group angles: mean relative change of its predicted box size)."""
@@ -256,6 +300,9 @@ def main(argv=None) -> int:
                         "--seeds); its runs cost several times EON-VoteNet's")
     parser.add_argument("--liu-epochs", type=int, help="epochs of the Liu et al. section, whose VoteNet and "
                         "EON-VoteNet rows are trained on the same budget (default: --epochs)")
+    parser.add_argument("--extend-epochs", type=int, default=round(SHIPPED_EPOCHS * 4 / 3),
+                        help="continue each seed's VoteNet of the main comparison to this many epochs at the "
+                        "schedule's last LR, to show whether its curve has flattened (default %(default)s; 0: off)")
     parser.add_argument("--sections", nargs="+", default=list(SECTIONS), choices=SECTIONS)
     parser.add_argument("--out", type=Path, default=REPO / "runs" / "study")
     parser.add_argument("--results", type=Path, default=REPO / "docs" / "results.md")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 from pathlib import Path
 
@@ -30,7 +31,8 @@ def run(config_name: str, seed: int, epochs: int, out: Path, overrides=()) -> di
     if not result_file.is_file():
         if REPORT_ONLY:
             raise NotRun(f"{config_name} seed {seed}")
-        _train_or_wait(config_name, seed, epochs, run_dir, result_file, overrides)
+        settings = [*overrides, *budget_overrides(config_name, seed, epochs)]
+        _train_or_wait(config_name, settings, seed, epochs, run_dir, result_file)
     results = json.loads(result_file.read_text())
     trained = results.get("_meta", {}).get("epochs")
     if trained is not None and trained != epochs:  # a folder of a study that named runs by config and seed only
@@ -39,9 +41,42 @@ def run(config_name: str, seed: int, epochs: int, out: Path, overrides=()) -> di
     return with_logged_time(results, run_dir)
 
 
-def _train_or_wait(config_name, seed, epochs, run_dir: Path, result_file: Path, overrides) -> None:
-    """Train the run and write ``result_file``, or wait for the process that is training it
-    (several study processes may share --out)."""
+def extend(config_name: str, seed: int, epochs: int, to_epochs: int, out: Path, overrides=()) -> dict:
+    """Continue the finished run (``config_name``, ``seed``, ``epochs``) to ``to_epochs`` at the
+    last LR of its schedule (its LR-decay epochs and BN step stay those of ``epochs``) and return
+    its evaluation on every eval split: whether a learning curve had flattened at ``epochs``.
+
+    The continuation has a folder of its own, ``<run>_to<to_epochs>``, started from a copy of the
+    run's last checkpoint and logs (so its eval.jsonl holds the whole curve); the run is left as
+    it is. The run itself is trained first if it is missing."""
+    if to_epochs <= epochs:
+        raise ValueError(f"a continuation must go past the run's {epochs} epochs, got {to_epochs}")
+    base_dir = out / run_name(config_name, seed, epochs)
+    run_dir = out / f"{base_dir.name}_to{to_epochs}"
+    result_file = run_dir / "study_eval.json"
+    if not result_file.is_file():
+        if REPORT_ONLY:
+            raise NotRun(f"{config_name} seed {seed} continued to {to_epochs} epochs")
+        run(config_name, seed, epochs, out, overrides)
+
+        def start_from_the_run():
+            if not (run_dir / "checkpoints" / "last.pt").is_file():  # else: resume the continuation itself
+                (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+                for log in ("metrics.jsonl", "eval.jsonl"):
+                    if (base_dir / log).is_file():
+                        shutil.copy2(base_dir / log, run_dir / log)
+                shutil.copy2(base_dir / "checkpoints" / "last.pt", run_dir / "checkpoints" / "last.pt")
+
+        settings = [*overrides, *budget_overrides(config_name, seed, epochs), f"train.epochs={to_epochs}"]
+        _train_or_wait(config_name, settings, seed, to_epochs, run_dir, result_file, start_from_the_run)
+    results = json.loads(result_file.read_text())
+    return with_logged_time(results, run_dir)
+
+
+def _train_or_wait(config_name, settings, seed, epochs, run_dir: Path, result_file: Path, before=None) -> None:
+    """Train the run (config ``config_name`` with the overrides ``settings``; ``before()`` runs
+    first, under the run's lock) and write ``result_file``, or wait for the process that is
+    training it (several study processes may share --out)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     try:
         os.close(os.open(run_dir / ".study.lock", os.O_CREAT | os.O_EXCL | os.O_WRONLY))
@@ -50,7 +85,9 @@ def _train_or_wait(config_name, seed, epochs, run_dir: Path, result_file: Path, 
         while not result_file.is_file():
             time.sleep(10)
         return
-    config = load_experiment(config_name, [*overrides, *budget_overrides(config_name, seed, epochs)])
+    if before is not None:
+        before()
+    config = load_experiment(config_name, settings)
     tick = time.perf_counter()
     print(f"[study] training {config_name} seed {seed} ({epochs} epochs) in {run_dir}", flush=True)
     summary = train(config, run_dir, resume="auto")

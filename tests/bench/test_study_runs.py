@@ -59,3 +59,69 @@ def test_runs_at_another_budget_get_their_own_folder():
 
     assert run_name("procedural_votenet", 2, 66) == "procedural_votenet_s2"  # the config's own epochs
     assert run_name("procedural_votenet", 2, 24) == "procedural_votenet_e24_s2"
+
+
+def _finished_run(run_dir, steps, val):
+    """A run folder as the study leaves it: checkpoint, in-training evaluations, result file."""
+    (run_dir / "checkpoints").mkdir(parents=True)
+    (run_dir / "checkpoints" / "last.pt").write_bytes(b"weights at the budget")
+    _write_log(run_dir / "eval.jsonl", [{"step": s, "epoch": s // 30 - 1, "results": {
+        split: {"mAP@0.25": v, "mAP@0.5": v / 2} for split in ("val", "unusual")}} for s, v in zip(steps, val)])
+    (run_dir / "study_eval.json").write_text(json.dumps({"val": {"mAP@0.25": val[-1]}, "_meta": {"epochs": 66}}))
+
+
+def test_a_continuation_starts_from_the_run_at_its_last_lr_and_leaves_the_run_alone(tmp_path, monkeypatch):
+    import bench.study_runs as study_runs
+
+    base = tmp_path / "procedural_votenet_s0"
+    _finished_run(base, [990, 1980], [0.5, 0.7])
+    seen = {}
+
+    def fake_train(config, run_dir, resume):
+        seen["train"] = config.train
+        seen["every"] = config.eval.every_epochs
+        seen["start"] = (run_dir / "checkpoints" / "last.pt").read_bytes()
+        seen["history"] = (run_dir / "eval.jsonl").read_text()
+        (run_dir / "checkpoints" / "last.pt").write_bytes(b"weights after 88 epochs")
+        return {"checkpoint": str(run_dir / "checkpoints" / "last.pt"), "step": 2640}
+
+    monkeypatch.setattr(study_runs, "train", fake_train)
+    monkeypatch.setattr(study_runs, "load_detector", lambda config, checkpoint: checkpoint)
+    monkeypatch.setattr(study_runs, "evaluate_splits", lambda detector, config: {"val": {"mAP@0.25": 0.74}})
+    result = study_runs.extend("procedural_votenet", 0, 66, 88, tmp_path, ["eval.every_epochs=11"])
+    assert result["val"]["mAP@0.25"] == 0.74 and result["_meta"]["epochs"] == 88
+    assert seen["start"] == b"weights at the budget"
+    assert seen["history"] == (base / "eval.jsonl").read_text()  # the continuation's curve starts with the run's
+    assert (seen["train"].epochs, seen["train"].lr_decay_epochs, seen["train"].seed, seen["every"]) == (88, (55,), 0, 11)
+    assert (base / "checkpoints" / "last.pt").read_bytes() == b"weights at the budget"
+    assert (tmp_path / "procedural_votenet_s0_to88" / "study_eval.json").is_file()
+
+
+def test_a_continuation_must_go_past_the_budget_and_is_not_trained_in_report_only(tmp_path, monkeypatch):
+    import pytest
+
+    import bench.study_runs as study_runs
+
+    with pytest.raises(ValueError, match="must go past the run's 66 epochs, got 66"):
+        study_runs.extend("procedural_votenet", 0, 66, 66, tmp_path)
+    monkeypatch.setattr(study_runs, "REPORT_ONLY", True)
+    with pytest.raises(study_runs.NotRun, match="continued to 88 epochs"):
+        study_runs.extend("procedural_votenet", 0, 66, 88, tmp_path)
+
+
+def test_the_continuation_table_starts_at_the_budget_and_names_the_seeds_not_run(tmp_path, monkeypatch):
+    import argparse
+
+    import bench.study as study
+    import bench.study_runs as study_runs
+
+    monkeypatch.setattr(study_runs, "REPORT_ONLY", True)
+    for seed, (at_budget, after) in enumerate([(0.70, [0.71, 0.74]), (0.72, [0.70, 0.72])]):
+        _finished_run(tmp_path / f"procedural_votenet_s{seed}", [990, 1980], [0.5, at_budget])
+        _finished_run(tmp_path / f"procedural_votenet_s{seed}_to88", [990, 1980, 2310, 2640], [0.5, at_budget, *after])
+    text = study.continuation(argparse.Namespace(seeds=[0, 1, 2], epochs=66, extend_epochs=88), tmp_path)
+    assert "Seeds [0, 1]; not run yet for seeds [2]." in text
+    rows = [line for line in text.splitlines() if line.startswith("| ") and not line.startswith("| step")]
+    assert [row.split(" | ")[0] for row in rows] == ["| 1980 (budget)", "| 2310", "| 2640"]
+    assert rows[-1].split(" | ")[1] == "73.0 ± 1.4"  # val mAP@0.25 at 2640, mean ± std of 74 and 72
+    assert text.rstrip().endswith("from step 1980 to 2640 (mean over the seeds continued): val +2.0, unusual +2.0.")
