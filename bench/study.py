@@ -16,8 +16,8 @@ The main comparison also continues each seed's VoteNet from the budget to ``--ex
 has flattened at the budget is read off that table, not guessed from the curve's slope.
 
 Several study processes may share one ``--out`` (one core each: ``OMP_NUM_THREADS=1``); a run
-being trained by one is waited for by the others (``<run>/.study.lock``; delete a lock left by a
-killed process to train that run again: it resumes from its last checkpoint). On the 2-core
+being trained by one is waited for by the others (``<run>/.study.lock`` holds its pid; the run of a
+killed process is taken over and resumed from its last checkpoint). On the 2-core
 machine of this repository's measurements one process with both cores gets more done: two
 one-thread trainings side by side took 2.1 s (EON-VoteNet) and 1.0-1.2 s (VoteNet) a step,
 against 0.88 s and about 0.4 s each in turn with two threads (demo configs).

@@ -2,19 +2,20 @@
 trained once under a stated budget, evaluated on every eval split and reused afterwards.
 
 Several processes may share one output folder: a run being trained by one is waited for by the
-others (``<run>/.study.lock``; delete a lock left by a killed process to train that run again).
+others (``<run>/.study.lock``, holding the pid of the process training it; a lock whose process is
+gone is taken over, so a killed study is resumed by running it again).
 """
 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import time
 from pathlib import Path
 
 from eon.experiment import load_experiment
 from eon.pipeline import evaluate_splits, load_detector, train
+from eon.train.trainer import take_pid_lock
 
 REPORT_ONLY = False  # --report-only: tabulate finished runs, train nothing
 
@@ -78,13 +79,14 @@ def _train_or_wait(config_name, settings, seed, epochs, run_dir: Path, result_fi
     first, under the run's lock) and write ``result_file``, or wait for the process that is
     training it (several study processes may share --out)."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    try:
-        os.close(os.open(run_dir / ".study.lock", os.O_CREAT | os.O_EXCL | os.O_WRONLY))
-    except FileExistsError:
+    if not take_pid_lock(run_dir / ".study.lock"):
         print(f"[study] waiting for another process to finish {run_dir}", flush=True)
         while not result_file.is_file():
+            if take_pid_lock(run_dir / ".study.lock"):  # that process was killed: train it here
+                break
             time.sleep(10)
-        return
+        else:
+            return
     if before is not None:
         before()
     config = load_experiment(config_name, settings)

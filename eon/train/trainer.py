@@ -607,6 +607,16 @@ def lock_run_dir(run_dir: Path) -> Path:
     one run directory at once; a lock whose process is gone is taken over. Returns the lock path."""
     run_dir.mkdir(parents=True, exist_ok=True)
     lock = run_dir / ".train.lock"
+    if not take_pid_lock(lock):
+        holder = lock.read_text().strip() if lock.is_file() else "?"
+        raise ValueError(f"run directory {run_dir} is in use by another training (pid {holder}); "
+                         f"wait for it to end, or use another --out")
+    return lock
+
+
+def take_pid_lock(lock: Path) -> bool:
+    """Create the file ``lock`` holding this process's pid; False when another live process holds
+    it. A lock left by a process that is gone (killed), or one this process holds, is taken."""
     for _ in range(2):
         try:
             fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
@@ -616,14 +626,13 @@ def lock_run_dir(run_dir: Path) -> Path:
             except (OSError, ValueError):
                 holder = 0
             if holder and holder != os.getpid() and _process_alive(holder):
-                raise ValueError(f"run directory {run_dir} is in use by another training (pid {holder}); "
-                                 f"wait for it to end, or use another --out") from None
+                return False
             lock.unlink(missing_ok=True)  # left by a process that is gone
             continue
         with os.fdopen(fd, "w") as f:
             f.write(str(os.getpid()))
-        return lock
-    raise ValueError(f"could not lock run directory {run_dir} ({lock})")
+        return True
+    return False
 
 
 def _process_alive(pid: int) -> bool:

@@ -125,3 +125,40 @@ def test_the_continuation_table_starts_at_the_budget_and_names_the_seeds_not_run
     assert [row.split(" | ")[0] for row in rows] == ["| 1980 (budget)", "| 2310", "| 2640"]
     assert rows[-1].split(" | ")[1] == "73.0 ± 1.4"  # val mAP@0.25 at 2640, mean ± std of 74 and 72
     assert text.rstrip().endswith("from step 1980 to 2640 (mean over the seeds continued): val +2.0, unusual +2.0.")
+
+
+def test_the_run_of_a_killed_study_is_taken_over_and_a_live_one_waited_for(tmp_path, monkeypatch):
+    import subprocess
+    import sys
+
+    import bench.study_runs as study_runs
+
+    trained = []
+
+    def fake_train(config, run_dir, resume):
+        trained.append(run_dir.name)
+        return {"checkpoint": str(run_dir / "last.pt"), "step": 30}
+
+    monkeypatch.setattr(study_runs, "train", fake_train)
+    monkeypatch.setattr(study_runs, "load_detector", lambda config, checkpoint: None)
+    monkeypatch.setattr(study_runs, "evaluate_splits", lambda detector, config: {"val": {"mAP@0.25": 0.5}})
+    killed = subprocess.Popen([sys.executable, "-c", "pass"])
+    killed.wait()
+    run_dir = tmp_path / "procedural_votenet_e1_s0"
+    run_dir.mkdir()
+    (run_dir / ".study.lock").write_text(str(killed.pid))  # left by a study that is gone
+    assert study_runs.run("procedural_votenet", 0, 1, tmp_path)["val"]["mAP@0.25"] == 0.5
+    assert trained == ["procedural_votenet_e1_s0"]
+
+    alive = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        other = tmp_path / "procedural_votenet_e1_s1"
+        other.mkdir()
+        (other / ".study.lock").write_text(str(alive.pid))
+        monkeypatch.setattr(study_runs.time, "sleep", lambda s: (other / "study_eval.json").write_text(
+            '{"val": {"mAP@0.25": 0.25}, "_meta": {"epochs": 1}}'))  # the other process finishes meanwhile
+        assert study_runs.run("procedural_votenet", 1, 1, tmp_path)["val"]["mAP@0.25"] == 0.25
+        assert trained == ["procedural_votenet_e1_s0"]  # waited for, not trained again
+    finally:
+        alive.kill()
+        alive.wait()
