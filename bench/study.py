@@ -173,13 +173,22 @@ def main_verdict(runs: dict, num_seeds: int, eon: str = "EON-VoteNet", plain: st
     def mean(method, split, key="mAP@0.25"):
         return 100 * statistics.mean(r[split][key] for r in runs[method])
 
-    lines = ["Read off the tables above (mean over %d seed%s; with one seed, differences of a few points "
-             "are within seed noise):" % (num_seeds, "" if num_seeds == 1 else "s")]
+    if num_seeds == 1:
+        lines = ["Read off the tables above (one seed: differences of a few points are within seed noise):"]
+    else:
+        lines = [f"Read off the tables above (mean over {num_seeds} seeds; each gap also seed by seed, "
+                 "the two runs of a seed share its data order and augmentations):"]
     for split, claim in (("val", f"{eon} beats {plain} (Table 1)"),
                          ("unusual", f"{eon} beats {plain} on unusual object orientations")):
         gaps = [mean(eon, split, k) - mean(plain, split, k) for k in ("mAP@0.25", "mAP@0.5")]
         holds = "holds" if min(gaps) > 0 else ("does not hold" if max(gaps) < 0 else "mixed")
-        lines.append(f"- {claim}: {holds} here, {eon} - {plain} = {gaps[0]:+.1f} mAP@0.25, {gaps[1]:+.1f} mAP@0.5.")
+        line = f"- {claim}: {holds} here, {eon} - {plain} = {gaps[0]:+.1f} mAP@0.25, {gaps[1]:+.1f} mAP@0.5."
+        if num_seeds > 1:
+            per_seed = [100 * (e[split]["mAP@0.25"] - p[split]["mAP@0.25"]) for e, p in zip(runs[eon], runs[plain])]
+            agree = ("in every seed" if min(per_seed) > 0 else "in no seed" if max(per_seed) < 0
+                     else f"in {sum(g > 0 for g in per_seed)} of {len(per_seed)} seeds")
+            line += f" Seed by seed (mAP@0.25): {', '.join(f'{g:+.1f}' for g in per_seed)}: {eon} ahead {agree}."
+        lines.append(line)
     drops = {m: mean(m, "val") - mean(m, "unusual") for m in (plain, eon)}
     lines.append(f"- Drop from val to unusual rooms (mAP@0.25): {plain} {drops[plain]:.1f}, {eon} {drops[eon]:.1f}.")
     return "\n".join(lines)
