@@ -6,7 +6,8 @@ from the eval files of the runs `bench/study.py` trained, as a rerun recording a
 
 Runs are the folders ``<config>_s<seed>`` of the main comparison (`bench.study.MAIN_CONFIGS`;
 ``<config>_e<epochs>_s<seed>`` with ``--epochs`` other than the configs' own), every seed
-found; each point is the mean over the seeds evaluated at that step. Where the study continued a
+finished (a run still training is left out); each point is the mean over the seeds evaluated at
+that step. Where the study continued a
 run past the budget (``<run>_to<epochs>``, `bench/study.py --extend-epochs`), the continuation's
 folder stands for it: its curve is the run's and goes on past the budget. The PNG is
 rendered by the rerun viewer (dashboards/screenshot.py: Xvfb + Vulkan, nothing installed here).
@@ -29,14 +30,14 @@ from dashboards.screenshot import render  # noqa: E402
 
 
 def study_run_dirs(runs: Path, epochs: int, extend_epochs: int) -> dict[str, list[Path]]:
-    """{method: the run folders of its seeds}, each run's continuation past the budget standing
-    for it when the study trained one."""
+    """{method: the folders of its finished runs, one a seed}, each run's continuation past the
+    budget standing for it when the study finished one."""
     found = {}
     for method, name in MAIN_CONFIGS:
         found[method] = []
         for run_dir in sorted(runs.glob(run_name(name, "*", epochs))):
-            if not run_dir.name.rsplit("_s", 1)[1].isdigit():
-                continue  # a continuation: it stands for its run below
+            if not run_dir.name.rsplit("_s", 1)[1].isdigit() or not (run_dir / "study_eval.json").is_file():
+                continue  # a continuation (it stands for its run below), or a run still training
             continuation = run_dir.with_name(f"{run_dir.name}_to{extend_epochs}")
             found[method].append(continuation if (continuation / "study_eval.json").is_file() else run_dir)
     return found
