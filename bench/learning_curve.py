@@ -23,8 +23,8 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from bench.screenshots import check_size  # noqa: E402
-from bench.study import MAIN_CONFIGS, SHIPPED_EPOCHS  # noqa: E402
-from bench.study_runs import run_name  # noqa: E402
+from bench.study import EXTEND_EPOCHS, MAIN_CONFIGS, SHIPPED_EPOCHS  # noqa: E402
+from bench.study_runs import continuation_name, run_name  # noqa: E402
 from dashboards.curves import write_learning_curves  # noqa: E402
 from dashboards.screenshot import render  # noqa: E402
 
@@ -38,7 +38,8 @@ def study_run_dirs(runs: Path, epochs: int, extend_epochs: int) -> dict[str, lis
         for run_dir in sorted(runs.glob(run_name(name, "*", epochs))):
             if not run_dir.name.rsplit("_s", 1)[1].isdigit() or not (run_dir / "study_eval.json").is_file():
                 continue  # a continuation (it stands for its run below), or a run still training
-            continuation = run_dir.with_name(f"{run_dir.name}_to{extend_epochs}")
+            seed = int(run_dir.name.rsplit("_s", 1)[1])
+            continuation = runs / continuation_name(name, seed, epochs, extend_epochs)
             found[method].append(continuation if (continuation / "study_eval.json").is_file() else run_dir)
     return found
 
@@ -47,7 +48,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", type=Path, required=True, help="the study's output folder (bench/study.py --out)")
     parser.add_argument("--epochs", type=int, help="the study's --epochs (default: the configs' own)")
-    parser.add_argument("--extend-epochs", type=int, default=round(SHIPPED_EPOCHS * 4 / 3),
+    parser.add_argument("--extend-epochs", type=int, default=EXTEND_EPOCHS,
                         help="the study's --extend-epochs: runs continued to it are drawn to their end (default %(default)s)")
     parser.add_argument("--png", type=Path, default=REPO / "docs" / "learning_curve.png")
     parser.add_argument("--rrd", type=Path, default=REPO / "runs" / "learning_curve.rrd", help="the recording")

@@ -62,6 +62,7 @@ PAPER_MAP = {  # (mAP@0.25, mAP@0.5)
 PAPER_OBJAUG = {"VoteNet": (49.7, 50.4), "EON-VoteNet": (53.6, 56.7)}  # mAP@0.25 (with, without)
 
 SHIPPED_EPOCHS = load_experiment("procedural_votenet").train.epochs
+EXTEND_EPOCHS = round(SHIPPED_EPOCHS * 4 / 3)  # VoteNet's continuation past the budget (--extend-epochs)
 
 SECTIONS = ("main", "ion", "suspension", "bins", "objaug", "oracles", "nocs", "liu")
 
@@ -232,33 +233,33 @@ def continuation(args, out) -> str:
     from dashboards.curves import eval_history
 
     config = dict(MAIN_CONFIGS)["VoteNet"]
-    histories, missing = {}, []
+    by_step, seeds, missing = {}, [], []  # step -> the continued seeds' results at that step
     for seed in args.seeds:
         try:
             extend(config, seed, args.epochs, args.extend_epochs, out, curve_overrides(args.epochs))
         except NotRun:
             missing.append(seed)
             continue
-        name = study_runs.run_name(config, seed, args.epochs)
-        budget = max(r["step"] for r in eval_history(out / name))
-        histories[seed] = [r for r in eval_history(out / f"{name}_to{args.extend_epochs}") if r["step"] >= budget]
+        seeds.append(seed)
+        budget = max(r["step"] for r in eval_history(out / study_runs.run_name(config, seed, args.epochs)))
+        for record in eval_history(out / study_runs.continuation_name(config, seed, args.epochs, args.extend_epochs)):
+            if record["step"] >= budget:
+                by_step.setdefault(record["step"], []).append(record["results"])
     title = (f"VoteNet continued from {args.epochs} to {args.extend_epochs} epochs at the schedule's last LR "
              f"(`bench/study.py --extend-epochs`)")
-    if not histories:
+    if not seeds:
         return f"{title}: not run yet (seeds {missing})."
-    steps = sorted({r["step"] for h in histories.values() for r in h})
-    rows = []
-    for step in steps:
-        results = [r["results"] for h in histories.values() for r in h if r["step"] == step]
-        rows.append([f"{step}{' (budget)' if step == steps[0] else ''}",
-                     *(mean_std([r[split][key] for r in results]) for split in ("val", "unusual")
-                       for key in ("mAP@0.25", "mAP@0.5"))])
+    steps = sorted(by_step)
+    rows = [[f"{step}{' (budget)' if step == steps[0] else ''}",
+             *(mean_std([r[split][key] for r in by_step[step]]) for split in ("val", "unusual") for key in ("mAP@0.25", "mAP@0.5"))]
+            for step in steps]
     header = ["step", "val mAP@0.25", "val mAP@0.5", "unusual mAP@0.25", "unusual mAP@0.5"]
-    seeds = sorted(histories)
     note = f"Seeds {seeds}" + (f"; not run yet for seeds {missing}." if missing else ".")
-    first, last = ([r["results"] for h in histories.values() for r in h if r["step"] == s] for s in (steps[0], steps[-1]))
-    change = ", ".join(f"{split} {100 * (statistics.mean(r[split]['mAP@0.25'] for r in last) - statistics.mean(r[split]['mAP@0.25'] for r in first)):+.1f}"
-                       for split in ("val", "unusual"))
+
+    def mean_at(step, split):
+        return 100 * statistics.mean(r[split]["mAP@0.25"] for r in by_step[step])
+
+    change = ", ".join(f"{split} {mean_at(steps[-1], split) - mean_at(steps[0], split):+.1f}" for split in ("val", "unusual"))
     return (f"{title}. {note}\n\n{table(header, rows)}\n\nmAP@0.25 from step {steps[0]} to {steps[-1]} "
             f"(mean over the seeds continued): {change}.")
 
@@ -309,7 +310,7 @@ def main(argv=None) -> int:
                         "--seeds); its runs cost several times EON-VoteNet's")
     parser.add_argument("--liu-epochs", type=int, help="epochs of the Liu et al. section, whose VoteNet and "
                         "EON-VoteNet rows are trained on the same budget (default: --epochs)")
-    parser.add_argument("--extend-epochs", type=int, default=round(SHIPPED_EPOCHS * 4 / 3),
+    parser.add_argument("--extend-epochs", type=int, default=EXTEND_EPOCHS,
                         help="continue each seed's VoteNet of the main comparison to this many epochs at the "
                         "schedule's last LR, to show whether its curve has flattened (default %(default)s; 0: off)")
     parser.add_argument("--sections", nargs="+", default=list(SECTIONS), choices=SECTIONS)

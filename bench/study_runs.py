@@ -53,7 +53,7 @@ def extend(config_name: str, seed: int, epochs: int, to_epochs: int, out: Path, 
     if to_epochs <= epochs:
         raise ValueError(f"a continuation must go past the run's {epochs} epochs, got {to_epochs}")
     base_dir = out / run_name(config_name, seed, epochs)
-    run_dir = out / f"{base_dir.name}_to{to_epochs}"
+    run_dir = out / continuation_name(config_name, seed, epochs, to_epochs)
     result_file = run_dir / "study_eval.json"
     if not result_file.is_file():
         if REPORT_ONLY:
@@ -137,6 +137,11 @@ def run_name(config_name: str, seed: int | str, epochs: int) -> str:
     if epochs == load_experiment(config_name).train.epochs:
         return f"{config_name}_s{seed}"
     return f"{config_name}_e{epochs}_s{seed}"
+
+
+def continuation_name(config_name: str, seed: int, epochs: int, to_epochs: int) -> str:
+    """The folder of the run's continuation from ``epochs`` to ``to_epochs`` (`extend`)."""
+    return f"{run_name(config_name, seed, epochs)}_to{to_epochs}"
 
 
 def budget_overrides(config_name: str, seed: int, epochs: int) -> list[str]:

@@ -40,4 +40,3 @@ def test_the_liu_section_reads_the_claims_off_its_own_pair(monkeypatch):
     text = study.section_liu(argparse.Namespace(seeds=[0], epochs=24, liu_seeds=None, liu_epochs=None), Path("unused"))
     assert "- EON-Liu et al. beats Liu et al. (Table 1): mixed here, EON-Liu et al. - Liu et al. = +5.0 mAP@0.25, +0.0 mAP@0.5." in text
     assert "| VoteNet (paper) | 50.4 | 28.3 |" in text and "| Liu et al. (paper) | 52.4 |  |" in text
-
