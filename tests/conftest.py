@@ -1,4 +1,6 @@
-"""Shared test set-up: one torch thread (the suite runs on 2 cores; more threads only contend)."""
+"""Shared test set-up: torch threads from $EON_TEST_THREADS (default 1: the suite runs on 2 cores
+and more threads only contend). The suite's verdict must not depend on it: run it with 1 and 2.
+The learning-health trainings' seed is $EON_LEARNING_HEALTH_SEED (tests/detectors/overfit.py)."""
 
 import os
 from pathlib import Path
@@ -6,7 +8,15 @@ from pathlib import Path
 import pytest
 import torch
 
-torch.set_num_threads(1)
+
+def _test_threads() -> int:
+    value = os.environ.get("EON_TEST_THREADS", "1")
+    if not value.isdigit() or int(value) < 1:
+        raise pytest.UsageError(f"EON_TEST_THREADS must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+torch.set_num_threads(_test_threads())
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -15,7 +15,8 @@ def test_quick_demo_trains_both_compares_and_records(tmp_path, capsys):
     assert "procedural val split, AP@0.25" in out and "mAP summary" in out
     assert "val mAP@0.25 targets: VoteNet" in out and "vs target 30" in out
     # the trained EON model keeps the contract exactly, the trained VoteNet does not
-    assert "EON-VoteNet  worst box deviation" in out and "(exact)" in out and "(not equivariant)" in out
+    lines = {line.split()[0]: line for line in out.splitlines() if "worst box deviation" in line}
+    assert "(exact)" in lines["EON-VoteNet"] and "(not equivariant)" in lines["VoteNet"], lines
     assert (tmp_path / "demo.rrd").stat().st_size > 10_000
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["EON-VoteNet"]["val"]["mAP@0.25"] == results["EON-VoteNet"]["val"]["mAP@0.25"]

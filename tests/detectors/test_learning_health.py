@@ -4,28 +4,47 @@ Checks that a detector which runs but does not detect fails:
 - ground-truth boxes encoded by the box coder, resumed and post-processed by the detector's own
   stages score AP 1.0 (the decode/NMS/threshold/evaluation path loses nothing);
 - with the shipped procedural config's model and optimiser, a detector overfits two fixed rooms
-  (2048 points, no augmentation, 150 steps for VoteNet, 250 for EON-VoteNet) to a high mAP@0.25
-  on those rooms;
+  (tests/detectors/overfit.py: 2048 points, no augmentation, constant LR) to a high mAP@0.25 on
+  those rooms;
 - after that training, the votes of foreground seeds have moved towards their object centres.
 
-Thresholds, from measurements of exactly this setup (2 rooms, seed 0; VoteNet at 150 steps): VoteNet
-reaches mAP@0.25 0.60 with the shipped 256 proposals and 0.075 with the 64 proposals shipped
-before (its FPS centres over mostly-background votes miss most objects: 0.8% of proposals within
-0.3 m of an object vs 3.1%), so 0.45 separates the two. Its median vote error falls to 0.65 of the
-seeds' distance to their centres (0.86 with 64 proposals), EON-VoteNet's to 0.755 (at 150 steps). EON-VoteNet
-starts later, because its orientation head has to learn before its region frames mean anything:
-trained exactly as here (one thread, the suite's: tests/conftest.py) it reaches 0.207 / 0.291 /
-0.451 at steps 150 / 200 / 250 (seed 0, channels-last batch norm; the same 0.207 inside a CI run
-of the suite, so the run is reproducible). Step 150 is on the steep, jumpy part of the curve:
-0.312 at step 151, and 0.346 at 150 before the batch-norm layout change. So EON-VoteNet trains
-250 steps. Its threshold, 0.25, is well under the measured 0.451 and far above
-a model that does not learn (< 0.05). (On the 240
-training rooms it is ahead of VoteNet from step 240 on: docs/results.md.)
+The verdict must not depend on the machine. Another CPU sums floats in another order, so the same
+seeded run lands elsewhere on its curve, and mAP on 2 rooms jumps by +-0.15 from one checkpoint
+to the next. So the trainings run to where the curve is no longer steep, the mAP is the mean of
+the last three checkpoints (25 steps apart) and each threshold sits below the worst of the
+measured healthy runs with a margin, and above every build broken on purpose.
+
+Measured by ``bench/learning_health_spread.py`` (runs/learning_health; the float order changed by
+the seed 0/1/2, 1 or 2 torch threads, and a 1e-7 relative perturbation of the initial weights):
+
+6 healthy runs per config (seed 0/1/2 at 1 thread; seed 0 at 2 threads; seeds 0/1 with
+perturbed weights) and the builds broken on purpose (`SABOTAGES`, seeds 0 and 1), all at this
+module's protocol (2026-12-19, AMD EPYC, 2 cores). mAP = mean of the last 3 checkpoints:
+
+| config, step | healthy mAP min / median / max | healthy vote ratio max | broken: best mAP | broken: lowest vote ratio |
+|---|---|---|---|---|
+| VoteNet, 300 | 0.485 / 0.577 / 0.595 | 0.614 | proposals64 0.095, frozen_vote_head 0.162 | frozen_vote_head 1.45 |
+| EON-VoteNet, 300 | 0.242 / 0.468 / 0.578 | 0.692 | proposals64 0.177, frozen_vote_head 0.221 | frozen_vote_head 1.35 |
+| EON-VoteNet, 400 | 0.445 / 0.624 / 0.692 | 0.619 | proposals64 0.108 (0.165 at 375) | frozen_vote_head 1.26 |
+
+So VoteNet trains 300 steps and EON-VoteNet 400 (at 300 its slowest run, seed 0 at 2 threads,
+is barely above a broken build). Thresholds: mAP > 0.32 (VoteNet) and > 0.28 (EON-VoteNet), about
+midway: 0.16-0.17 from the worst healthy run and from the best broken one; vote ratio < 0.85
+for both (healthy <= 0.62, a vote head that does not learn >= 1.26). A frozen vote head still
+reaches mAP 0.32 on EON-VoteNet (proposals from the seeds' own features). The 64-proposal build fails
+the mAP test, the frozen vote head the vote test; a resumption that ignores its region frame's
+rotation still overfits 2 axis-aligned rooms (mAP 0.53 at 400) and fails the ground-truth test
+below, which decodes in the frames of every group element.
+
+Run the suite at another seed with ``EON_LEARNING_HEALTH_SEED=N`` (and other thread counts with
+``EON_TEST_THREADS``, tests/conftest.py); ``EON_LEARNING_HEALTH_SABOTAGE=NAME`` trains a build
+broken on purpose (`tests.detectors.overfit.SABOTAGES`), which must fail.
 """
 
 from __future__ import annotations
 
 import math
+import statistics
 
 import pytest
 import torch
@@ -34,68 +53,62 @@ from eon.data.collate import collate_scenes
 from eon.eval.indoor import IndoorEvaluator
 from eon.experiment import build_dataset, build_model, class_names, load_experiment
 from eon.geometry.group import TWO_PI, wrap_angle
-from eon.modules.suspension import seed_labels
-from eon.pipeline import evaluate, make_collate
-from eon.train.trainer import SeededScenes, Trainer, seed_everything
+from eon.train.trainer import SeededScenes
+from tests.detectors.overfit import (
+    SABOTAGES, learning_health_sabotage, learning_health_seed, overfit_config, overfit_map, train_overfit, vote_ratio,
+)
 
-OVERFIT_ROOMS = 2
-OVERFIT_POINTS = 2048
-OVERFIT_STEPS = {"procedural_votenet": 150, "procedural_eon_votenet": 250}  # see the module docstring
-OVERFIT_MAP = {"procedural_votenet": 0.45, "procedural_eon_votenet": 0.25}
+# EON-VoteNet trains longer: its orientation head has to learn before its region frames mean
+# anything, and how soon that happens depends on the float order (module docstring)
+OVERFIT_STEPS = {"procedural_votenet": 300, "procedural_eon_votenet": 400}
+CHECKPOINT_SPACING, CHECKPOINT_COUNT = 25, 3  # mAP is the mean of the last 3 checkpoints: one is too jumpy
 
 
-def _overfit_config(name: str):
-    return load_experiment(name, [
-        f"data.procedural.num_train_scenes={OVERFIT_ROOMS}", "data.procedural.num_val_scenes=1",
-        f"data.num_points={OVERFIT_POINTS}",
-        "data.augment.flip=false", "data.augment.flip_y=false", "data.augment.rotate_degrees=0",
-        f"train.batch_size={OVERFIT_ROOMS}", f"train.epochs={OVERFIT_STEPS[name]}", "train.lr_decay_epochs=[]",
-        f"train.bn_momentum_step={OVERFIT_STEPS[name]}", "train.log_every=1000", "train.device=cpu",
-    ])
+def checkpoints(name: str) -> list[int]:
+    steps = OVERFIT_STEPS[name]
+    return [steps - CHECKPOINT_SPACING * i for i in reversed(range(CHECKPOINT_COUNT))]
+
+
+# thresholds (see the module docstring for the distributions they are set from)
+OVERFIT_MAP = {"procedural_votenet": 0.32, "procedural_eon_votenet": 0.28}
+VOTE_RATIO = {"procedural_votenet": 0.85, "procedural_eon_votenet": 0.85}
 
 
 @pytest.fixture(scope="module", params=["procedural_votenet", "procedural_eon_votenet"])
 def overfit(request, tmp_path_factory):
-    """(config, trained detector, the rooms it was trained on) for a shipped procedural config."""
-    config = _overfit_config(request.param)
-    seed_everything(config.train.seed)
-    detector, loss = build_model(config)
-    rooms = build_dataset(config.data, "train", train=True)
-    trainer = Trainer(detector, loss, rooms, make_collate(config.data.max_objects), config.train,
-                      tmp_path_factory.mktemp(request.param))
-    trainer.fit()
-    detector.eval()
-    return config, detector, SeededScenes(build_dataset(config.data, "train", train=False), config.train.seed, 0)
+    """(config, trained detector, the rooms it was trained on, {step: mAP@0.25} at its checkpoints)."""
+    sabotage = learning_health_sabotage()
+    config = overfit_config(request.param, OVERFIT_STEPS[request.param], learning_health_seed(), sabotage)
+    maps = {}
+
+    def on_eval(step, detector, rooms):
+        if step in checkpoints(request.param):
+            maps[step] = overfit_map(detector, rooms, config)
+
+    detector, rooms = train_overfit(config, tmp_path_factory.mktemp(request.param), eval_every=CHECKPOINT_SPACING,
+                                    on_eval=on_eval, sabotage=sabotage)
+    return config, detector, rooms, maps
 
 
 def test_detector_overfits_a_few_rooms(overfit):
-    config, detector, rooms = overfit
-    result = evaluate(detector, rooms, config)
-    assert result["mAP@0.25"] > OVERFIT_MAP[config.name], (config.name, result["mAP@0.25"], result.get("AP@0.25"))
+    config, detector, rooms, maps = overfit
+    assert sorted(maps) == checkpoints(config.name)
+    assert statistics.mean(maps.values()) > OVERFIT_MAP[config.name], (config.name, maps)
 
 
 def test_votes_of_foreground_seeds_move_to_their_centres(overfit):
-    config, detector, rooms = overfit
-    batch = collate_scenes([rooms[i] for i in range(len(rooms))], config.data.max_objects)
-    with torch.no_grad():
-        out = detector(batch)
-    labels = seed_labels(out, config.model.num_rotations)
-    foreground = labels["foreground"]
-    target = out["seed", "xyz"] + labels["vote_target"]
-    vote_error = (out["vote", "xyz"] - target).norm(dim=-1)[foreground]
-    seed_error = labels["vote_target"].norm(dim=-1)[foreground]  # where an untrained vote starts
-    # measured: 0.65 (VoteNet), 0.755 (EON-VoteNet) of the seeds' distance; untrained ~1.0
-    limit = 0.85 if config.model.equivariant else 0.75
-    assert float(vote_error.median()) < limit * float(seed_error.median()), (
-        float(vote_error.median()), float(seed_error.median()))
-
-
+    config, detector, rooms, _ = overfit
+    ratio = vote_ratio(detector, rooms, config)  # an untrained vote head: about 1
+    assert ratio < VOTE_RATIO[config.name], (config.name, ratio)
 @pytest.mark.parametrize("name", ["procedural_votenet", "procedural_eon_votenet"])
 def test_ground_truth_through_box_coder_and_postprocess_scores_ap_one(name):
     """Proposals that encode the gt exactly (in region frames turned by every group element for
     EON) are decoded by the detector's resumption and post-processing stages into AP 1.0."""
     config = load_experiment(name, ["data.procedural.num_val_scenes=3"])
     detector, _ = build_model(config)
+    sabotage = learning_health_sabotage()
+    if sabotage and SABOTAGES[sabotage][1] is not None:
+        SABOTAGES[sabotage][1](detector)
     detector.eval()
     coder = detector["resumption"].box_coder
     n = config.model.num_rotations

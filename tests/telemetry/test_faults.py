@@ -26,6 +26,7 @@ from eon.telemetry.config import zenoh_config  # noqa: E402
 from eon.telemetry.payload import encode_arrays  # noqa: E402
 from services.monitor import Monitor  # noqa: E402
 
+BLOCKED_SEND_S = 1.0  # a step that waits on a dead peer takes at least this much longer
 STEPS = 12  # one rank, batch 1 (12 train scenes): the monitor is killed after step 4
 
 
@@ -56,9 +57,13 @@ def test_killing_the_monitor_neither_stops_nor_slows_training(tmp_path):
     assert [r["step"] for r in rows] == list(range(1, STEPS + 1))
     # one scene per step: the step time (probe included) is 1 / scenes_per_s; step 1 warms up
     step_s = {r["step"]: 1.0 / r["scenes_per_s"] for r in rows}
-    before = np.mean([step_s[s] for s in range(2, killed_after + 1)])
-    after = np.mean([step_s[s] for s in range(killed_after + 1, STEPS + 1)])
-    assert after < 3 * before, f"steps took {after:.3f}s after the monitor died vs {before:.3f}s before"
+    before = np.median([step_s[s] for s in range(2, killed_after + 1)])
+    after = np.median([step_s[s] for s in range(killed_after + 1, STEPS + 1)])
+    # A publisher that waits on the dead peer costs seconds a step (zenoh's lease is 10 s); the
+    # host's own speed swings up to ~4x within minutes (steal time), so medians, and an absolute
+    # allowance that a blocked send exceeds but a slow machine does not.
+    assert after < 3 * before + BLOCKED_SEND_S, (
+        f"steps took {after:.3f}s (median) after the monitor died vs {before:.3f}s before")
     assert "Traceback" not in err
 
 
