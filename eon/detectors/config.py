@@ -20,6 +20,7 @@ class KPConvBackboneConfig:
     channels: tuple[int, ...] = (32, 32, 64, 64, 64, 128)
     fp_channels: int = 64
     num_seeds: int = 1024
+    impl: Literal["dense", "sparse"] = "dense"  # the KPConv contraction (`eon.nn.kpconv`): same results
 
     def __post_init__(self):
         lengths = {len(self.npoints), len(self.radii), len(self.nsamples), len(self.channels)}

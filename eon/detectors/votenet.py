@@ -54,7 +54,7 @@ def build_backbone(config: DetectorConfig):
         c = config.kpconv
         return KPConvBackbone(
             config.input_features, num_rotations=n, npoints=c.npoints, radii=c.radii, nsamples=c.nsamples,
-            channels=c.channels, fp_channels=c.fp_channels, num_seeds=c.num_seeds,
+            channels=c.channels, fp_channels=c.fp_channels, num_seeds=c.num_seeds, impl=c.impl,
         )
     c = config.pointnet2
     return PointNet2Backbone(

@@ -44,15 +44,17 @@ def count_parameters(module: nn.Module) -> int:
 
 
 class KPConvBlock(nn.Module):
-    """KPConv (equivariant when num_rotations > 1) -> BatchNorm -> activation -> group mix.
+    """KPConv (equivariant when num_rotations > 1; ``impl`` its "dense" or "sparse" contraction)
+    -> BatchNorm -> activation -> group mix.
 
     forward(rel_xyz [B,S,k,3], neighbor_features [B,S,G,k,C] (branch-major) or plain [B,S,k,C],
     valid_mask [B,S,k]) -> [B,S,C',G].
     """
 
-    def __init__(self, in_channels, out_channels, radius, num_rotations, activation, num_kernel_points=15):
+    def __init__(self, in_channels, out_channels, radius, num_rotations, activation, num_kernel_points=15,
+                 impl="dense"):
         super().__init__()
-        self.conv = EquivariantKPConv(in_channels, out_channels, radius, num_rotations, num_kernel_points)
+        self.conv = EquivariantKPConv(in_channels, out_channels, radius, num_rotations, num_kernel_points, impl)
         self.norm = nn.BatchNorm1d(out_channels)
         self.activation = activation
         self.mix = GroupMixBlock(out_channels, num_rotations, activation)
@@ -75,10 +77,11 @@ class KPConvSetAbstraction(nn.Module):
     """FPS -> ball query -> KPConvBlock. forward(xyz [B,P,3], features [B,P,C(,G)]) ->
     (new_xyz [B,S,3], new_features [B,S,C',G], index long [B,S] into xyz)."""
 
-    def __init__(self, npoint, radius, nsample, in_channels, out_channels, num_rotations, activation, num_kernel_points=15):
+    def __init__(self, npoint, radius, nsample, in_channels, out_channels, num_rotations, activation,
+                 num_kernel_points=15, impl="dense"):
         super().__init__()
         self.npoint, self.radius, self.nsample = npoint, float(radius), nsample
-        self.block = KPConvBlock(in_channels, out_channels, radius, num_rotations, activation, num_kernel_points)
+        self.block = KPConvBlock(in_channels, out_channels, radius, num_rotations, activation, num_kernel_points, impl)
 
     def forward(self, xyz: Tensor, features: Tensor):
         index, new_xyz, neighbor_index, count, rel_xyz = sample_and_group(xyz, self.npoint, self.radius, self.nsample)
@@ -94,10 +97,11 @@ class KPConvFeaturePropagation(nn.Module):
     [B,Q,Cs,G]) -> [B,Q,C',G].
     """
 
-    def __init__(self, radius, nsample, in_channels, out_channels, num_rotations, activation, num_kernel_points=15):
+    def __init__(self, radius, nsample, in_channels, out_channels, num_rotations, activation, num_kernel_points=15,
+                 impl="dense"):
         super().__init__()
         self.radius, self.nsample = float(radius), nsample
-        self.block = KPConvBlock(in_channels, out_channels, radius, num_rotations, activation, num_kernel_points)
+        self.block = KPConvBlock(in_channels, out_channels, radius, num_rotations, activation, num_kernel_points, impl)
 
     def forward(self, query_xyz, known_xyz, known_features, skip_features):
         x = torch.cat([three_interpolate(query_xyz, known_xyz, known_features), skip_features], dim=-2)
@@ -206,7 +210,8 @@ class KPConvBackbone(_PointBackbone):
     ``fp_channels`` each, every one a KPConvBlock over its level's neighbourhood (defaults: FP at
     128, 256, 512, 1024 points; seeds 1024 x 64). With in_channels=0 the input feature is a
     constant 1 per point (KPConv needs a feature to weight). ``activation`` (default LeakyReLU(0.1)) is one
-    module instance shared by every layer, so it should be stateless.
+    module instance shared by every layer, so it should be stateless. ``impl`` ("dense" or
+    "sparse") is every KPConv's contraction (`eon.nn.kpconv`): the same result and parameters.
     """
 
     def __init__(
@@ -221,12 +226,13 @@ class KPConvBackbone(_PointBackbone):
         num_seeds: int = 1024,
         activation: nn.Module | None = None,
         num_kernel_points: int = 15,
+        impl: str = "dense",
     ):
         super().__init__(in_channels, num_rotations)
         _check_lengths(npoints=npoints, radii=radii, nsamples=nsamples, channels=channels)
         seed_level = _seed_level(npoints, num_seeds)
         act = nn.LeakyReLU(0.1) if activation is None else activation
-        kp = dict(num_rotations=num_rotations, activation=act, num_kernel_points=num_kernel_points)
+        kp = dict(num_rotations=num_rotations, activation=act, num_kernel_points=num_kernel_points, impl=impl)
         widths = [max(in_channels, 1), *channels]
         self.sa_layers = nn.ModuleList(
             KPConvSetAbstraction(npoints[i], radii[i], nsamples[i], widths[i], widths[i + 1], **kp)

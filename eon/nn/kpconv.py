@@ -16,6 +16,15 @@ Rotating a closed disposition by g only permutes its points, so ``h(g^-1 x - p_k
 p_{sigma_g(k)})``: one influence per neighbourhood serves every branch (exact for multiples of
 90 degrees): each branch reads its columns permuted. Other counts keep the spiral and compute
 the influence once per branch.
+
+The contraction over neighbours has two implementations with the same result to float rounding
+(``impl``; the same parameters and buffers, so a checkpoint loads in either): "dense" multiplies
+the whole influence [K,n] with the features; "sparse" (`sparse_kernel_sum`) sums only the
+(centre, kernel point, neighbour) triples of non-zero influence, a few percent of them, as a
+neighbour lies within ``extent`` of few kernel points. Both share the influence and the weight
+application. At the shipped shapes on a CPU the sparse layer (forward + backward) measured
+0.8-0.9x the dense one's time for wide features (C_4 SA2, the FP levels) and 1.0-1.5x for
+narrow ones (the first layer, deeper C_4 SA layers, plain SA layers).
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ from eon.geometry.group import rotate_points_by_element
 
 KERNEL_SHELL_FRACTION = 0.66
 EXTENT_DIVISOR = 2.5
+IMPLEMENTATIONS = ("dense", "sparse")
 
 
 def kernel_point_disposition(radius: float, num_kernel_points: int = 15, num_rotations: int = 1) -> Tensor:
@@ -93,18 +103,84 @@ def kernel_influence(rel_xyz: Tensor, kernel_points: Tensor, extent: float) -> T
     return torch.clamp(1.0 - torch.sqrt(d2.clamp_min(1e-20)) / extent, min=0.0)
 
 
+def sparse_kernel_sum(influence: Tensor, features: Tensor, branch_order: Tensor | None = None) -> Tensor:
+    """``influence @ features`` from the non-zero influence only: [..., K, n] x [..., n, Cin] ->
+    [..., K, Cin] (leading axes broadcast). With ``branch_order`` [G,K] and branch-major features
+    [..., G, n, Cin], row k of branch g sums influence row ``branch_order[g, k]`` -> [..., G, K, Cin].
+
+    The non-zero (centre, kernel point, neighbour) triples are found once and serve every branch:
+    each adds h * f[neighbour] to its (centre, branch, row) slot, a slot summing its triples in
+    neighbour order (`_SlotSum`). Rotating a neighbourhood by a group element only permutes the
+    influence rows, so a slot of the rotated run adds the same numbers in the same order as its
+    counterpart: the C_N layer stays bitwise equivariant. Gradients reach the features and the
+    non-zero influence (its zeros come from the clamp in `kernel_influence`, flat there).
+    """
+    k_count, n = influence.shape[-2:]
+    plain = branch_order is None
+    if plain:  # one branch reading the rows in order
+        features = features.unsqueeze(-3)
+        branch_order = torch.arange(k_count, device=influence.device).unsqueeze(0)
+    g_count, cin = branch_order.shape[0], features.shape[-1]
+    lead = torch.broadcast_shapes(influence.shape[:-2], features.shape[:-3])
+    influence = influence.expand(*lead, k_count, n).reshape(-1)  # (M, K, n) flat
+    features = features.expand(*lead, g_count, n, cin).reshape(-1, cin)  # [(M, G, n), Cin]
+    nz = influence.nonzero().squeeze(1)  # [T], ordered by centre, kernel point, neighbour
+    centre, kernel, neighbour = nz // (k_count * n), nz // n % k_count, nz % n
+    branch = centre.unsqueeze(1) * g_count + torch.arange(g_count, device=nz.device)  # [T,G]: (centre, g)
+    rows = (branch * n + neighbour.unsqueeze(1)).flatten()  # the feature row of each (triple, branch)
+    slots = (branch * k_count + branch_order.argsort(dim=1)[:, kernel].T).flatten()  # its weighted row
+    weights = influence.index_select(0, nz).unsqueeze(1).expand(-1, g_count).flatten()
+    weighted = _SlotSum.apply(features, weights, rows, slots, len(features) // n * k_count)  # M*G*K slots
+    weighted = weighted.view(*lead, g_count, k_count, cin)
+    return weighted.squeeze(-3) if plain else weighted
+
+
+def _slot_sum(table: Tensor, weights: Tensor, rows: Tensor, slots: Tensor, num_slots: int) -> Tensor:
+    """[num_slots, C]: slot s sums weights[e] * table[rows[e]] over the entries e with slots[e] == s,
+    in entry order (the stable sort keeps it; ``embedding_bag`` adds each bag's rows in turn)."""
+    order = torch.argsort(slots, stable=True)
+    counts = torch.bincount(slots, minlength=num_slots)
+    return nn.functional.embedding_bag(rows[order], table.contiguous(), counts.cumsum(0) - counts, mode="sum",
+                                       per_sample_weights=weights[order])
+
+
+class _SlotSum(torch.autograd.Function):
+    """`_slot_sum` with its transpose as the table's gradient: one fused gather-scale-sum each way
+    (autograd through gather, multiply and scatter_add measured up to 1.5x slower per layer)."""
+
+    @staticmethod
+    def forward(ctx, table, weights, rows, slots, num_slots):
+        ctx.save_for_backward(table, weights, rows, slots)
+        return _slot_sum(table, weights, rows, slots, num_slots)
+
+    @staticmethod
+    def backward(ctx, grad):
+        table, weights, rows, slots = ctx.saved_tensors
+        grad_table = grad_weights = None
+        if ctx.needs_input_grad[0]:
+            grad_table = _slot_sum(grad, weights, slots, rows, len(table))
+        if ctx.needs_input_grad[1]:
+            grad_weights = (grad.index_select(0, slots) * table.index_select(0, rows)).sum(-1)
+        return grad_table, grad_weights, None, None, None
+
+
 class KPConv(nn.Module):
     """Rigid KPConv on grouped neighbourhoods.
 
     forward(rel_xyz [...,n,3] neighbour - centre, neighbor_features [...,n,Cin],
             valid_mask [...,n] bool, optional: False entries contribute nothing) -> [..., Cout]
-    (the leading axes are typically [B,S]).
+    (the leading axes are typically [B,S]). ``impl``: "dense" or "sparse" contraction (module
+    docstring).
     """
 
-    def __init__(self, in_channels: int, out_channels: int, radius: float, num_kernel_points: int = 15):
+    def __init__(self, in_channels: int, out_channels: int, radius: float, num_kernel_points: int = 15,
+                 impl: str = "dense"):
         super().__init__()
         if in_channels < 1 or out_channels < 1:
             raise ValueError(f"KPConv needs positive channel counts, got {in_channels} -> {out_channels}")
+        if impl not in IMPLEMENTATIONS:
+            raise ValueError(f"KPConv impl must be one of {', '.join(map(repr, IMPLEMENTATIONS))}, got {impl!r}")
+        self.impl = impl
         self.in_channels = in_channels
         self.out_channels = out_channels
         self.radius = float(radius)
@@ -132,12 +208,19 @@ class KPConv(nn.Module):
         """sum_n sum_k influence[k,n] W_k f_n: influence [..., K, n], features [..., n, Cin] -> [..., Cout].
 
         With ``branch_order`` [G,K] branch g weights kernel row ``branch_order[g, k]`` by W_k
-        (-> [..., G, Cout]): the lift reads one weighted feature in every branch's order.
+        (-> [..., G, Cout]), for branch-major features [..., G, n, Cin] or plain ones shared by
+        every branch (the lift reads one weighted feature in every branch's order).
         """
         if valid_mask is not None:
             influence = influence * valid_mask.unsqueeze(-2).to(influence.dtype)
-        weighted = influence @ features  # [..., K, Cin]
-        if branch_order is not None:
+        branch_major = branch_order is not None and features.dim() > influence.dim()
+        if self.impl == "sparse":
+            weighted = sparse_kernel_sum(influence, features, branch_order if branch_major else None)
+        else:
+            if branch_major:  # [..., G, K, n]: every branch's rows in its order
+                influence = influence.index_select(-2, branch_order.reshape(-1)).unflatten(-2, branch_order.shape)
+            weighted = influence @ features  # [..., (G,) K, Cin]
+        if branch_order is not None and not branch_major:  # the lift: one sum read in every branch's order
             weighted = weighted.index_select(-2, branch_order.reshape(-1)).unflatten(-2, branch_order.shape)
         return weighted.flatten(-2) @ self.weight.reshape(-1, self.out_channels)
 
@@ -164,9 +247,10 @@ class EquivariantKPConv(KPConv):
     """
 
     def __init__(
-        self, in_channels: int, out_channels: int, radius: float, num_rotations: int, num_kernel_points: int = 15
+        self, in_channels: int, out_channels: int, radius: float, num_rotations: int, num_kernel_points: int = 15,
+        impl: str = "dense",
     ):
-        super().__init__(in_channels, out_channels, radius, num_kernel_points)
+        super().__init__(in_channels, out_channels, radius, num_kernel_points, impl)
         if num_rotations < 1:
             raise ValueError(f"num_rotations must be >= 1, got {num_rotations}")
         self.num_rotations = num_rotations
@@ -196,14 +280,12 @@ class EquivariantKPConv(KPConv):
             raise ValueError(
                 f"EquivariantKPConv rel_xyz {list(rel_xyz.shape)} and features {list(neighbor_features.shape)} disagree"
             )
-        if self.sigma is None:  # not closed under C_N: the kernel influence of every rotated neighbourhood
-            rotated = torch.stack([rotate_points_by_element(rel_xyz, -g, g_count) for g in range(g_count)], dim=-3)
-            influence = kernel_influence(rotated, self.kernel_points, self.extent)  # [B,S,G,K,n]
-        else:  # branch g reads kernel point k's influence at sigma_g(k): one influence serves all
+        if self.sigma is not None:  # branch g reads kernel point k's influence at sigma_g(k): one serves all
             influence = kernel_influence(rel_xyz, self.kernel_points, self.extent)  # [B,S,K,n], scene frame
-            if lifted:  # every branch weights the same features: permute after the contraction over n
-                return self._contract(influence, neighbor_features, valid_mask, self.sigma).movedim(-2, -1)
-            influence = influence.index_select(-2, self.sigma.reshape(-1)).unflatten(-2, (g_count, -1))  # [B,S,G,K,n]
+            return self._contract(influence, neighbor_features, valid_mask, self.sigma).movedim(-2, -1)
+        # not closed under C_N: the kernel influence of every rotated neighbourhood
+        rotated = torch.stack([rotate_points_by_element(rel_xyz, -g, g_count) for g in range(g_count)], dim=-3)
+        influence = kernel_influence(rotated, self.kernel_points, self.extent)  # [B,S,G,K,n]
         features = neighbor_features.unsqueeze(-3) if lifted else neighbor_features  # [B,S,G|1,n,Cin]
         mask = None if valid_mask is None else valid_mask.unsqueeze(-2)  # [B,S,1,n]
         return self._contract(influence, features, mask).movedim(-2, -1)  # [B,S,Cout,G]

@@ -81,9 +81,15 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
 
 def model_differences(saved: dict, asked: dict) -> list[str]:
     """'model.KEY is A in the checkpoint, B asked' for each top-level ``model`` setting of two
-    experiment dicts (a checkpoint's ``config`` and the one asked for) that differs."""
+    experiment dicts (a checkpoint's ``config`` and the one asked for) that differs.
+
+    ``model.kpconv.impl`` is left out: it picks how the KPConv contraction is computed (same
+    results and parameters), so a run resumes under either, as do checkpoints older than it."""
     def plain(config):  # tuples -> lists etc., as in config.yaml
-        return json.loads(json.dumps((config or {}).get("model", {}), default=str))
+        model = json.loads(json.dumps((config or {}).get("model", {}), default=str))
+        if isinstance(model.get("kpconv"), dict):
+            model["kpconv"].pop("impl", None)
+        return model
 
     saved, asked = plain(saved), plain(asked)
     return [f"model.{key} is {saved[key]!r} in the checkpoint, {asked.get(key)!r} asked"

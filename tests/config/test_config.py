@@ -117,6 +117,22 @@ def test_resume_with_other_model_settings_is_refused_naming_them(tmp_path):
     assert (tmp_path / "config.yaml").read_text() == before
 
 
+def test_kpconv_impl_is_no_model_difference_for_checkpoints():
+    import copy
+
+    from eon.experiment import config_dict
+    from eon.train.checkpoint import model_differences
+
+    dense = config_dict(load_experiment("procedural_eon_votenet"))
+    sparse = config_dict(load_experiment("procedural_eon_votenet", ["model.kpconv.impl=sparse"]))
+    assert sparse["model"]["kpconv"]["impl"] == "sparse" and model_differences(dense, sparse) == []
+    older = copy.deepcopy(dense)
+    del older["model"]["kpconv"]["impl"]  # a checkpoint written before the setting existed
+    assert model_differences(older, sparse) == []
+    narrower = config_dict(load_experiment("procedural_eon_votenet", ["model.kpconv.fp_channels=16"]))
+    assert [d.split(" is ")[0] for d in model_differences(dense, narrower)] == ["model.kpconv"]
+
+
 def test_a_bad_override_is_named_as_the_command_line_not_the_yaml_file():
     with pytest.raises(ConfigError, match=r"command-line override \(model.num_proposalz=3\) on procedural_votenet.yaml"):
         load_experiment("procedural_votenet", ["model.num_proposalz=3"])

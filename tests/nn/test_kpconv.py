@@ -143,17 +143,19 @@ def test_disposition_is_closed_under_the_group_where_the_count_allows(g, closed)
             torch.testing.assert_close(rotate_points_by_element(kp, k, g), kp[sigma[k]], atol=1e-6, rtol=0)
 
 
-def test_c4_lift_and_layer_are_bitwise_equivariant():
+@pytest.mark.parametrize("impl,channels", [("dense", 3), ("sparse", 3), ("sparse", 35)])
+def test_c4_lift_and_layer_are_bitwise_equivariant(impl, channels):
     torch.manual_seed(0)
-    conv = EquivariantKPConv(3, 4, radius=0.5, num_rotations=4)
+    conv = EquivariantKPConv(channels, 4, radius=0.5, num_rotations=4, impl=impl)
     assert conv.sigma is not None  # the shared-influence path
-    rel, gen = _neighbourhood()
-    feats = torch.randn(2, 6, 4, 9, 3, generator=gen)
-    plain_feats = torch.randn(2, 6, 9, 3, generator=gen)
-    out, lifted = conv(rel, feats), conv(rel, plain_feats)
+    rel, gen = _neighbourhood(n=16)
+    feats = torch.randn(2, 6, 4, 16, channels, generator=gen)
+    plain_feats = torch.randn(2, 6, 16, channels, generator=gen)
+    mask = torch.rand(2, 6, 16, generator=gen) > 0.2
+    out, lifted = conv(rel, feats, mask), conv(rel, plain_feats, mask)
     for m in range(1, 4):
-        assert torch.equal(conv(_rotate(rel, m, 4), torch.roll(feats, m, -3)), torch.roll(out, m, -1))
-        assert torch.equal(conv(_rotate(rel, m, 4), plain_feats), torch.roll(lifted, m, -1))
+        assert torch.equal(conv(_rotate(rel, m, 4), torch.roll(feats, m, -3), mask), torch.roll(out, m, -1))
+        assert torch.equal(conv(_rotate(rel, m, 4), plain_feats, mask), torch.roll(lifted, m, -1))
 
 
 def test_checkpoint_with_another_disposition_is_refused():
@@ -162,3 +164,109 @@ def test_checkpoint_with_another_disposition_is_refused():
     state["kernel_points"] = kernel_point_disposition(0.5, 15)  # the spiral of older checkpoints
     with pytest.raises(RuntimeError, match="kernel disposition"):
         conv.load_state_dict(state)
+
+
+def _sparse_pair(g, cin=3, cout=4):
+    """A dense layer (plain KPConv for g=None) and the sparse one with its weights."""
+    torch.manual_seed(0)
+    make = (lambda impl: KPConv(cin, cout, 0.5, impl=impl)) if g is None else (
+        lambda impl: EquivariantKPConv(cin, cout, 0.5, num_rotations=g, impl=impl))
+    dense, sparse = make("dense"), make("sparse")
+    sparse.load_state_dict(dense.state_dict())
+    return dense, sparse
+
+
+def _hard_neighbourhood(n=9, dtype=torch.float32):
+    """Centres 0-5 random; 6 has no neighbour within any kernel extent (all-zero influence);
+    7 has an empty valid mask; some neighbours are masked out."""
+    rel, gen = _neighbourhood(b=1, s=8, n=n)
+    rel[0, 6] = torch.tensor([0.1, 0.1, 0.0]) * torch.arange(1, n + 1).unsqueeze(1) + 1.0  # far from every kernel point
+    mask = torch.rand(1, 8, n, generator=gen) > 0.25
+    mask[0, 7] = False
+    return rel.to(dtype), mask, gen
+
+
+@pytest.mark.parametrize("g,lifted", [(None, True), (1, False), (4, True), (4, False), (8, True), (8, False)])
+def test_sparse_matches_dense_with_gradients(g, lifted):
+    dense, sparse = _sparse_pair(g)
+    rel, mask, gen = _hard_neighbourhood()
+    branches = () if lifted else (g,)
+    feats = torch.randn(1, 8, *branches, 9, 3, generator=gen)
+    outs, grads = [], []
+    for conv in (dense, sparse):
+        r, f = rel.clone().requires_grad_(True), feats.clone().requires_grad_(True)
+        out = conv(r, f, mask)
+        out.backward(torch.randn(out.shape, generator=torch.Generator().manual_seed(1)))
+        outs.append(out)
+        grads.append((f.grad, conv.weight.grad, r.grad))
+    torch.testing.assert_close(outs[1], outs[0], rtol=1e-5, atol=1e-6)
+    assert outs[0].abs().max() > 0.1 and outs[0][0, 6:].abs().max() == 0 == outs[1][0, 6:].abs().max()
+    for a, b in zip(grads[1], grads[0]):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    assert grads[1][2].abs().max() > 0  # the influence is differentiated too
+
+
+def test_sparse_all_zero_influence_and_empty_masks():
+    dense, sparse = _sparse_pair(4)
+    rel = torch.full((2, 3, 5, 3), 10.0)  # no neighbour within any kernel extent
+    feats = torch.randn(2, 3, 4, 5, 3, requires_grad=True)
+    out = sparse(rel, feats)
+    assert out.shape == (2, 3, 4, 4) and torch.equal(out, torch.zeros_like(out))
+    out.sum().backward()
+    assert torch.equal(feats.grad, torch.zeros_like(feats)) and torch.equal(sparse.weight.grad, torch.zeros(15, 3, 4))
+    rel, _ = _neighbourhood(b=2, s=3, n=5)
+    empty = torch.zeros(2, 3, 5, dtype=torch.bool)
+    assert torch.equal(sparse(rel, feats, empty), dense(rel, feats, empty))
+    assert sparse(rel[:, :0], feats[:, :0]).shape == (2, 0, 4, 4)
+
+
+@pytest.mark.parametrize("g,lifted", [(None, True), (4, True), (4, False), (8, False)])
+def test_sparse_gradcheck(g, lifted):
+    _, conv = _sparse_pair(g, cin=2, cout=3)
+    conv = conv.double()
+    rel, mask, gen = _hard_neighbourhood(n=5, dtype=torch.float64)
+    rel = rel[:, 4:].clone().requires_grad_(True)
+    branches = () if lifted else (g,)
+    feats = torch.randn(1, 4, *branches, 5, 2, generator=gen, dtype=torch.float64, requires_grad=True)
+    weight = conv.weight.detach().clone().requires_grad_(True)
+
+    def run(r, f, w):
+        return torch.func.functional_call(conv, {"weight": w}, (r, f, mask[:, 4:]))
+
+    assert torch.autograd.gradcheck(run, (rel, feats, weight))
+
+
+def test_impl_is_validated_and_leaves_the_state_dict_alone():
+    for make in (lambda impl: KPConv(3, 4, 0.5, impl=impl), lambda impl: EquivariantKPConv(3, 4, 0.5, 4, impl=impl)):
+        with pytest.raises(ValueError, match="impl must be one of 'dense', 'sparse', got 'spares'"):
+            make("spares")
+        dense, sparse = make("dense").state_dict(), make("sparse").state_dict()
+        assert list(dense) == list(sparse) and all(torch.equal(dense[k], sparse[k]) for k in dense if k != "weight")
+    from eon.config import ConfigError
+    from eon.experiment import load_experiment
+    from eon.nn.backbones import KPConvBackbone
+
+    with pytest.raises(ValueError, match="impl must be one of"):
+        KPConvBackbone(1, npoints=(64,), radii=(0.5,), nsamples=(8,), channels=(8,), num_seeds=64, impl="spares")
+    with pytest.raises(ConfigError, match="'model.kpconv.impl' must be one of 'dense', 'sparse', got 'spares'"):
+        load_experiment("procedural_eon_votenet", ["model.kpconv.impl=spares"])
+
+
+@pytest.mark.parametrize("name", ["procedural_eon_votenet", "procedural_votenet"])
+def test_sparse_backbone_from_config_matches_dense(name):
+    from eon.detectors import build_backbone
+    from eon.experiment import load_experiment
+    from tests.detectors.tiny import TINY_OVERRIDES
+
+    built = {}
+    for impl in ("dense", "sparse"):
+        config = load_experiment(name, [*TINY_OVERRIDES, f"model.kpconv.impl={impl}"])
+        assert config.model.kpconv.impl == impl
+        built[impl] = build_backbone(config.model).eval()
+    assert all(m.impl == "sparse" for m in built["sparse"].modules() if isinstance(m, KPConv))
+    built["sparse"].load_state_dict(built["dense"].state_dict())
+    gen = torch.Generator().manual_seed(0)
+    xyz = torch.rand(2, 1024, 3, generator=gen) * torch.tensor([3.0, 3.0, 1.0])
+    dense, sparse = built["dense"](xyz, xyz[..., 2:]), built["sparse"](xyz, xyz[..., 2:])
+    assert torch.equal(sparse[0], dense[0]) and torch.equal(sparse[2], dense[2])  # the same seeds
+    torch.testing.assert_close(sparse[1], dense[1], rtol=1e-5, atol=1e-5)
