@@ -9,19 +9,26 @@ Sections (each measurement runs in its own child process, so a peak memory is th
   identical to our reference semantics.
 - inference: the full-size detectors (scan2cad_* configs: VoteNet's KPConv backbone, 256
   proposals; Liu et al.'s PointNet++, 256 queries, 6 decoder layers) on a 40k-point procedural
-  room, batch 1, median of 3 after a warm-up, with their parameter counts; PointRCNN pairs on a
-  procedural street at the kitti_* configs' size; EON / plain ratio.
+  room, batch 1, with their parameter counts; PointRCNN pairs on a procedural street at the
+  kitti_* configs' size. Each group (a plain detector, its EON variant, the sparse KPConv path)
+  is built in one process and timed interleaved (A B C A B C ...), median of --runs after a
+  warm-up, so a machine whose speed swings slows every row alike; EON / plain divides by the
+  group's first row (the plain detector, dense KPConv). FLOPs of one call by torch's
+  FlopCounterMode (matmuls and convolutions only: the sparse KPConv's compiled sum is not
+  counted) and the achieved GFLOP/s, beside the machine's matmul rate at the top.
 - training step: forward + loss + backward + Adam on the procedural / street configs at their
-  batch size (what `make demo` and the study train), median of 3 after a warm-up; ratio.
+  batch size (what `make demo` and the study train), grouped and timed the same way.
 - profile (CPU): the ops that take a training step's time, VoteNet beside EON-VoteNet.
 - scaling: EON-VoteNet and VoteNet inference time and peak memory at 20k-160k points, with the
   fitted exponent of time ~ P^a (least squares on logs).
 
-Peak memory: the child's peak RSS (CPU; includes the model and the interpreter) or
-torch.cuda.max_memory_allocated (GPU); "working" is the peak's growth during inference, above what
-the process held once the model and the scene were built (the memory exponent is fitted to it). Timings on a shared machine vary by 10-30% from run to run;
-compare ratios within one run. Targets (issue 13): EON/plain inference <= 1.3, training <= 1.5,
-scaling exponent <= 1.1, 40k inference peak <= 1.5 GB.
+Peak memory (scaling section): the child's peak RSS (CPU; includes the model and the interpreter)
+or torch.cuda.max_memory_allocated (GPU); "working" is the peak's growth during inference, above
+what the process held once the model and the scene were built (the memory exponent is fitted to it). Timings on a shared machine vary by 10-30% from run to run;
+compare ratios within one run. Every child keeps freed memory for reuse as `eon` commands do
+(`eon.ops.allocator`); `EON_SYSTEM_MALLOC=1 python bench/performance.py` measures glibc's default.
+Targets (issue 25): EON/plain training step <= 1.5 (EON-Liu <= 2.5, EON-PointRCNN <= 2.0),
+inference <= 1.1 at 40k points.
 """
 
 from __future__ import annotations
@@ -39,13 +46,23 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-# (plain, config, EON, config, points, timed runs or None for --runs)
-INFERENCE_PAIRS = [("VoteNet", "scan2cad_votenet", "EON-VoteNet", "scan2cad_eon_votenet", 40000, None),
-                   ("Liu et al.", "scan2cad_group_free", "EON-Liu et al.", "scan2cad_eon_group_free", 40000, None),
-                   ("PointRCNN", "kitti_pointrcnn", "EON-PointRCNN", "kitti_eon_pointrcnn", 16384, None)]
-TRAINING_PAIRS = [("VoteNet", "procedural_votenet", "EON-VoteNet", "procedural_eon_votenet"),
-                  ("Liu et al.", "procedural_group_free", "EON-Liu et al.", "procedural_eon_group_free"),
-                  ("PointRCNN", "street_pointrcnn", "EON-PointRCNN", "street_eon_pointrcnn")]
+# Groups timed interleaved in one process (A B C A B C ...): rows (label, config, overrides); the
+# first row of a group is the plain detector its EON / plain ratios divide by.
+SPARSE = ["model.kpconv.impl=sparse"]
+INFERENCE_GROUPS = [
+    (40000, [("VoteNet", "scan2cad_votenet", []), ("EON-VoteNet", "scan2cad_eon_votenet", []),
+             ("EON-VoteNet, sparse KPConv", "scan2cad_eon_votenet", SPARSE),
+             ("VoteNet, sparse KPConv", "scan2cad_votenet", SPARSE)]),
+    (40000, [("Liu et al.", "scan2cad_group_free", []), ("EON-Liu et al.", "scan2cad_eon_group_free", [])]),
+    (16384, [("PointRCNN", "kitti_pointrcnn", []), ("EON-PointRCNN", "kitti_eon_pointrcnn", [])]),
+]
+TRAINING_GROUPS = [
+    [("VoteNet", "procedural_votenet", []), ("EON-VoteNet", "procedural_eon_votenet", []),
+     ("EON-VoteNet, sparse KPConv", "procedural_eon_votenet", SPARSE),
+     ("VoteNet, sparse KPConv", "procedural_votenet", SPARSE)],
+    [("Liu et al.", "procedural_group_free", []), ("EON-Liu et al.", "procedural_eon_group_free", [])],
+    [("PointRCNN", "street_pointrcnn", []), ("EON-PointRCNN", "street_eon_pointrcnn", [])],
+]
 SCALING_POINTS = [20000, 40000, 80000, 160000]
 OUTDOOR = ("kitti", "street")
 BLOCK_START, BLOCK_END = "<!-- make bench: start -->", "<!-- make bench: end -->"
@@ -91,11 +108,12 @@ def _median_ms(fn, device, runs: int) -> float:
     return 1000 * statistics.median(times)
 
 
-def _config(name: str, points: int | None, train: bool):
+def _config(name: str, points: int | None, train: bool, extra=()):
     from eon.experiment import load_experiment
 
     outdoor = name.startswith(OUTDOOR)
-    overrides = [] if train else [f"data.dataset={'procedural_street' if outdoor else 'procedural'}", "data.root=null"]
+    overrides = [*extra] if train else [f"data.dataset={'procedural_street' if outdoor else 'procedural'}",
+                                        "data.root=null", *extra]
     if points:
         overrides.append(f"data.num_points={points}")
     return load_experiment(name, overrides)
@@ -124,15 +142,34 @@ def child_inference(spec: dict) -> dict:
             "params_m": params / 1e6}
 
 
-def child_training(spec: dict) -> dict:
+def _inference_step(config, device):
+    """(a call running one inference, batch size) of ``config`` on one procedural scene."""
+    import torch
+
+    from eon.data.collate import collate_scenes
+    from eon.experiment import build_dataset, build_model
+    from eon.train.trainer import SeededScenes
+
+    torch.manual_seed(0)
+    detector = build_model(config)[0].eval().to(device)
+    scene = SeededScenes(build_dataset(config.data, "val", train=False), 0, 0)[0]
+    batch = collate_scenes([scene], config.data.max_objects).to(device)
+
+    def infer():
+        with torch.no_grad():
+            detector(batch.clone())
+
+    return infer, detector, 1
+
+
+def _training_step(config, device):
+    """(a call running one training step: forward + loss + backward + Adam, the model, batch size)."""
     import torch
 
     from eon.experiment import build_dataset, build_model
     from eon.pipeline import make_collate
     from eon.train.trainer import ModelWithLoss, SeededScenes
 
-    device = torch.device(spec["device"])
-    config = _config(spec["config"], None, train=True)
     torch.manual_seed(0)
     detector, loss = build_model(config)
     detector.train().to(device)
@@ -148,8 +185,52 @@ def child_training(spec: dict) -> dict:
         losses["total"].backward()
         optimiser.step()
 
-    ms = _median_ms(step, device, spec["runs"])
-    return {"ms": ms, "peak_mb": _peak_mb(device), "batch": size, "scenes_per_s": 1000 * size / ms}
+    return step, detector, size
+
+
+def child_group(spec: dict) -> dict:
+    """Rows of one group timed interleaved (A B C A B C ...), median of ``runs`` each, with the
+    FLOPs of one call (torch's FlopCounterMode: matmuls and convolutions; a compiled kernel such as
+    the sparse KPConv sum is not counted) and the achieved GFLOP/s."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from eon.nn import count_parameters
+
+    device = torch.device(spec["device"])
+    make = _training_step if spec["train"] else _inference_step
+    rows = []
+    for label, name, extra in spec["rows"]:
+        config = _config(name, spec.get("points"), spec["train"], extra)
+        call, model, batch = make(config, device)
+        call()  # warm-up (numba compiles its kernels here)
+        with FlopCounterMode(display=False) as counter:
+            call()
+        rows.append({"label": label, "config": name, "call": call, "batch": batch, "times": [],
+                     "params_m": count_parameters(model) / 1e6, "gflop": counter.get_total_flops() / 1e9})
+    for _ in range(spec["runs"]):
+        for row in rows:
+            _sync(device)
+            start = time.perf_counter()
+            row["call"]()
+            _sync(device)
+            row["times"].append(time.perf_counter() - start)
+    out = []
+    for row in rows:
+        ms = 1000 * statistics.median(row["times"])
+        out.append({"label": row["label"], "config": row["config"], "ms": ms, "batch": row["batch"],
+                    "params_m": row["params_m"], "gflop": row["gflop"], "gflops": row["gflop"] / (ms / 1000),
+                    "spread": [1000 * min(row["times"]), 1000 * max(row["times"])]})
+    return {"rows": out, "peak_mb": _peak_mb(device)}
+
+
+def child_matmul(spec: dict) -> dict:
+    """The machine's float32 matmul rate at this thread count: GFLOP/s of a 2048^2 product, median of 5."""
+    import torch
+
+    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
+    ms = _median_ms(lambda: a @ b, torch.device("cpu"), 5)
+    return {"gflops": 2 * 2048 ** 3 / (ms / 1000) / 1e9}
 
 
 def child_ops(spec: dict) -> dict:
@@ -218,7 +299,8 @@ def child_profile(spec: dict) -> dict:
             "shapes": [[e.key, e.self_cpu_time_total / 1000, str(e.input_shapes)[:90]] for e in shaped]}
 
 
-CHILDREN = {"inference": child_inference, "training": child_training, "ops": child_ops, "profile": child_profile}
+CHILDREN = {"inference": child_inference, "group": child_group, "matmul": child_matmul, "ops": child_ops,
+            "profile": child_profile}
 
 
 def measure(kind: str, threads: int, **spec) -> dict:
@@ -241,10 +323,6 @@ def _cell(result: dict, key: str, fmt: str = "{:.0f}") -> str:
     return result["error"][:40] if "error" in result else fmt.format(result[key])
 
 
-def _ratio(eon: dict, plain: dict) -> str:
-    return "-" if "error" in eon or "error" in plain else f"{eon['ms'] / plain['ms']:.2f}"
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cpu")
@@ -259,8 +337,11 @@ def main(argv=None) -> int:
     if args.child:
         import torch
 
+        from eon.ops.allocator import reuse_freed_memory
+
         spec = json.loads(args.child)
         torch.set_num_threads(spec["threads"])
+        reuse_freed_memory()  # as `eon` commands do (EON_SYSTEM_MALLOC=1 leaves malloc alone)
         print(json.dumps(CHILDREN[spec["kind"]](spec)))
         return 0
     import torch
@@ -274,6 +355,11 @@ def main(argv=None) -> int:
              f"{PAPER_GPU_MS['EON-VoteNet'] / PAPER_GPU_MS['VoteNet']:.2f}).", ""]
 
     if args.device == "cpu":
+        for threads in sorted({1, args.threads, args.train_threads}):
+            peak = measure("matmul", threads)
+            lines.append(f"Matmul peak at {threads} thread(s) (float32, 2048^2): "
+                         f"{peak.get('gflops', float('nan')):.0f} GFLOP/s.")
+        lines.append("")
         ops = measure("ops", args.threads, points=40000, runs=args.runs, device="cpu")
         lines += ["### Point ops on a 40k-point room", "", "| op | ours ms | library | library ms | identical to ours |",
                   "|---|---|---|---|---|"]
@@ -288,28 +374,24 @@ def main(argv=None) -> int:
         lines.append("")
         print("\n".join(lines[-8:]), flush=True)
 
-    lines += ["### Inference, batch 1", "", "| detector | params | points | ms | peak MB | EON / plain |",
-              "|---|---|---|---|---|---|"]
-    for plain_name, plain_cfg, eon_name, eon_cfg, points, runs in INFERENCE_PAIRS:
-        runs = runs or args.runs
-        plain = measure("inference", args.threads, config=plain_cfg, points=points, runs=runs, device=args.device)
-        eon = measure("inference", args.threads, config=eon_cfg, points=points, runs=runs, device=args.device)
-        lines.append(f"| {plain_name} ({plain_cfg}) | {_cell(plain, 'params_m', '{:.2f}M')} | {points} | "
-                     f"{_cell(plain, 'ms')} | {_cell(plain, 'peak_mb')} | |")
-        lines.append(f"| {eon_name} ({eon_cfg}) | {_cell(eon, 'params_m', '{:.2f}M')} | {points} | {_cell(eon, 'ms')} | "
-                     f"{_cell(eon, 'peak_mb')} | {_ratio(eon, plain)} |")
-        print("\n".join(lines[-2:]), flush=True)
-    lines.append("")
-
-    lines += ["### Training step", "", "| detector | batch | ms | scenes/s | peak MB | EON / plain |", "|---|---|---|---|---|---|"]
-    for plain_name, plain_cfg, eon_name, eon_cfg in TRAINING_PAIRS:
-        plain = measure("training", args.train_threads, config=plain_cfg, runs=args.runs, device=args.device)
-        eon = measure("training", args.train_threads, config=eon_cfg, runs=args.runs, device=args.device)
-        for name, cfg, res, ratio in ((plain_name, plain_cfg, plain, ""), (eon_name, eon_cfg, eon, _ratio(eon, plain))):
-            lines.append(f"| {name} ({cfg}) | {res.get('batch', '-')} | {_cell(res, 'ms')} | "
-                         f"{_cell(res, 'scenes_per_s', '{:.1f}')} | {_cell(res, 'peak_mb')} | {ratio} |")
-        print("\n".join(lines[-2:]), flush=True)
-    lines.append("")
+    for title, groups, threads, train in (("Inference, batch 1", INFERENCE_GROUPS, args.threads, False),
+                                          ("Training step", [(None, g) for g in TRAINING_GROUPS], args.train_threads, True)):
+        lines += [f"### {title} ({threads} thread(s); each group timed interleaved in one process, median of {args.runs})", "",
+                  "| detector (config) | params | points | batch | ms (min-max) | GFLOP | GFLOP/s | EON / plain |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for points, rows in groups:
+            result = measure("group", threads, rows=rows, points=points, runs=args.runs, device=args.device, train=train)
+            if "error" in result:
+                lines.append(f"| {rows[0][0]} ... | {result['error'][:60]} | | | | | | |")
+                continue
+            plain = result["rows"][0]
+            for row in result["rows"]:
+                ratio = "" if row is plain or not row["label"].startswith("EON") else f"{row['ms'] / plain['ms']:.2f}"
+                lines.append(f"| {row['label']} ({row['config']}) | {row['params_m']:.2f}M | {points or '-'} | {row['batch']} | "
+                             f"{row['ms']:.0f} ({row['spread'][0]:.0f}-{row['spread'][1]:.0f}) | {row['gflop']:.1f} | "
+                             f"{row['gflops']:.1f} | {ratio} |")
+            print("\n".join(lines[-len(rows):]), flush=True)
+        lines.append("")
 
     if args.device == "cpu":
         lines += ["### Where a training step's time goes (torch.profiler, forward + backward, self CPU time)", ""]
@@ -329,7 +411,8 @@ def main(argv=None) -> int:
               "| detector | " + " | ".join(f"{p // 1000}k: ms / working MB" for p in points) + " | exponent: time | memory |",
               "|---|" + "---|" * (len(points) + 2)]
     for name, cfg in (("VoteNet", "scan2cad_votenet"), ("EON-VoteNet", "scan2cad_eon_votenet")):
-        results = [measure("inference", args.threads, config=cfg, points=p, runs=1, device=args.device) for p in points]
+        results = [measure("inference", args.threads, config=cfg, points=p, runs=args.runs, device=args.device)
+                   for p in points]
         cells = [f"{r['ms']:.0f} / {r['working_mb']:.0f}" if "error" not in r else r["error"][:30] for r in results]
         ok = all("error" not in r for r in results)
         time_exp = f"{fit_exponent(points, [r['ms'] for r in results]):.2f}" if ok else "-"

@@ -396,6 +396,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    from eon.ops.allocator import reuse_freed_memory
+
+    reuse_freed_memory()  # CPU steps reuse freed memory instead of page-faulting it back in
     if argv[:1] == ["monitor"]:
         # argparse's REMAINDER does not take options first (`eon monitor --listen EP`): hand over
         return cmd_monitor(argparse.Namespace(monitor_args=argv[1:]))

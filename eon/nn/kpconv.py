@@ -108,12 +108,13 @@ def sparse_kernel_sum(influence: Tensor, features: Tensor, branch_order: Tensor 
     [..., K, Cin] (leading axes broadcast). With ``branch_order`` [G,K] and branch-major features
     [..., G, n, Cin], row k of branch g sums influence row ``branch_order[g, k]`` -> [..., G, K, Cin].
 
-    The non-zero (centre, kernel point, neighbour) triples are found once and serve every branch:
-    each adds h * f[neighbour] to its (centre, branch, row) slot, a slot summing its triples in
-    neighbour order (`_SlotSum`). Rotating a neighbourhood by a group element only permutes the
-    influence rows, so a slot of the rotated run adds the same numbers in the same order as its
-    counterpart: the C_N layer stays bitwise equivariant. Gradients reach the features and the
-    non-zero influence (its zeros come from the clamp in `kernel_influence`, flat there).
+    Each (centre, branch, row) slot sums h * f[neighbour] over its non-zero influence in neighbour
+    order. Rotating a neighbourhood by a group element only permutes the influence rows, so a slot
+    of the rotated run adds the same numbers in the same order as its counterpart: the C_N layer
+    stays bitwise equivariant. Gradients reach the features and the non-zero influence (its zeros
+    come from the clamp in `kernel_influence`, flat there). On the CPU one compiled pass skips the
+    zeros (`_CompiledKernelSum`); elsewhere the non-zero triples are found once, serve every branch,
+    and one fused gather-scale-sum adds them (`_triple_kernel_sum`).
     """
     k_count, n = influence.shape[-2:]
     plain = branch_order is None
@@ -122,17 +123,56 @@ def sparse_kernel_sum(influence: Tensor, features: Tensor, branch_order: Tensor 
         branch_order = torch.arange(k_count, device=influence.device).unsqueeze(0)
     g_count, cin = branch_order.shape[0], features.shape[-1]
     lead = torch.broadcast_shapes(influence.shape[:-2], features.shape[:-3])
-    influence = influence.expand(*lead, k_count, n).reshape(-1)  # (M, K, n) flat
-    features = features.expand(*lead, g_count, n, cin).reshape(-1, cin)  # [(M, G, n), Cin]
+    influence = influence.expand(*lead, k_count, n)
+    features = features.expand(*lead, g_count, n, cin)
+    if influence.device.type == "cpu" and influence.dtype in (torch.float32, torch.float64) \
+            and features.dtype == influence.dtype:
+        weighted = _CompiledKernelSum.apply(influence.reshape(-1, k_count, n), features.reshape(-1, g_count, n, cin),
+                                            branch_order)
+    else:
+        weighted = _triple_kernel_sum(influence.reshape(-1), features.reshape(-1, cin), branch_order, k_count, n)
+    weighted = weighted.view(*lead, g_count, k_count, cin)
+    return weighted.squeeze(-3) if plain else weighted
+
+
+class _CompiledKernelSum(torch.autograd.Function):
+    """The CPU sparse sum, compiled by numba (`eon.ops.cpu_fast.kernel_sum_np`): influence [M,K,n],
+    features [M,G,n,C], order [G,K] -> [M,G,K,C]; one pass over the influence that skips its
+    zeros, forward and backward, with no index tensors built."""
+
+    @staticmethod
+    def forward(ctx, influence, features, order):
+        from eon.ops.cpu_fast import kernel_sum_np
+
+        influence, features = influence.detach().contiguous(), features.detach().contiguous()
+        order = order.to(torch.int64).contiguous()
+        ctx.save_for_backward(influence, features, order)
+        return torch.from_numpy(kernel_sum_np(influence.numpy(), features.numpy(), order.numpy()))
+
+    @staticmethod
+    def backward(ctx, grad):
+        from eon.ops.cpu_fast import kernel_sum_backward_np
+
+        influence, features, order = ctx.saved_tensors
+        need_influence, need_features = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
+        grad_features, grad_influence = kernel_sum_backward_np(
+            influence.numpy(), features.numpy(), order.numpy(), grad.contiguous().numpy(), need_features,
+            need_influence)
+        return (None if grad_influence is None else torch.from_numpy(grad_influence),
+                None if grad_features is None else torch.from_numpy(grad_features), None)
+
+
+def _triple_kernel_sum(influence: Tensor, features: Tensor, branch_order: Tensor, k_count: int, n: int) -> Tensor:
+    """The sparse sum from the non-zero triples as torch ops (any device): influence (M, K, n)
+    flat, features [(M, G, n), Cin] -> [(M, G, K), Cin]."""
+    g_count = branch_order.shape[0]
     nz = influence.nonzero().squeeze(1)  # [T], ordered by centre, kernel point, neighbour
     centre, kernel, neighbour = nz // (k_count * n), nz // n % k_count, nz % n
     branch = centre.unsqueeze(1) * g_count + torch.arange(g_count, device=nz.device)  # [T,G]: (centre, g)
     rows = (branch * n + neighbour.unsqueeze(1)).flatten()  # the feature row of each (triple, branch)
     slots = (branch * k_count + branch_order.argsort(dim=1)[:, kernel].T).flatten()  # its weighted row
     weights = influence.index_select(0, nz).unsqueeze(1).expand(-1, g_count).flatten()
-    weighted = _SlotSum.apply(features, weights, rows, slots, len(features) // n * k_count)  # M*G*K slots
-    weighted = weighted.view(*lead, g_count, k_count, cin)
-    return weighted.squeeze(-3) if plain else weighted
+    return _SlotSum.apply(features, weights, rows, slots, len(features) // n * k_count)  # M*G*K slots
 
 
 def _slot_sum(table: Tensor, weights: Tensor, rows: Tensor, slots: Tensor, num_slots: int) -> Tensor:

@@ -226,3 +226,60 @@ def knn_np(xyz: np.ndarray, query: np.ndarray, k: int, extra: int = 2) -> tuple[
     if kc < num:
         exact |= kth.astype(np.float64) < tree_d[:, -1] ** 2 * (1.0 - 1e-5)
     return idx, exact
+
+
+def kernel_sum_np(influence: np.ndarray, features: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """KPConv's contraction over neighbours, skipping zero influence: influence [M,K,n], features
+    [M,G,n,C], order int64 [G,K] -> [M,G,K,C] with ``out[m,g,k] = sum_j influence[m, order[g,k], j]
+    * features[m,g,j]``, each sum taken in neighbour order (so a permutation of the influence rows
+    permutes the result bitwise: the C_N layer stays exactly equivariant)."""
+    out = np.zeros((influence.shape[0], features.shape[1], order.shape[1], features.shape[3]), features.dtype)
+    _kernel_sum(influence, features, order, out)
+    return out
+
+
+def kernel_sum_backward_np(influence, features, order, grad_out, need_features: bool, need_influence: bool):
+    """Gradients of `kernel_sum_np` w.r.t. features [M,G,n,C] and influence [M,K,n] (each None
+    when not needed); zero influence passes no gradient (it is the flat side of the clamp)."""
+    grad_features = np.zeros_like(features) if need_features else np.zeros((0, 0, 0, 0), features.dtype)
+    grad_influence = np.zeros_like(influence) if need_influence else np.zeros((0, 0, 0), influence.dtype)
+    _kernel_sum_backward(influence, features, order, grad_out, grad_features, grad_influence,
+                         need_features, need_influence)
+    return (grad_features if need_features else None), (grad_influence if need_influence else None)
+
+
+@_compiled
+def _kernel_sum(influence, features, order, out):  # pragma: no cover - compiled by numba
+    num, branches, channels = influence.shape[0], features.shape[1], features.shape[3]
+    kernel, neighbours = order.shape[1], influence.shape[2]
+    for m in range(num):
+        for g in range(branches):
+            for k in range(kernel):
+                row = order[g, k]
+                for j in range(neighbours):
+                    h = influence[m, row, j]
+                    if h != 0:
+                        for c in range(channels):
+                            out[m, g, k, c] += h * features[m, g, j, c]
+
+
+@_compiled
+def _kernel_sum_backward(influence, features, order, grad_out, grad_features, grad_influence,
+                         need_features, need_influence):  # pragma: no cover - compiled by numba
+    num, branches, channels = influence.shape[0], features.shape[1], features.shape[3]
+    kernel, neighbours = order.shape[1], influence.shape[2]
+    for m in range(num):
+        for g in range(branches):
+            for k in range(kernel):
+                row = order[g, k]
+                for j in range(neighbours):
+                    h = influence[m, row, j]
+                    if h != 0:
+                        if need_features:
+                            for c in range(channels):
+                                grad_features[m, g, j, c] += h * grad_out[m, g, k, c]
+                        if need_influence:
+                            acc = grad_out[m, g, k, 0] * features[m, g, j, 0]
+                            for c in range(1, channels):
+                                acc += grad_out[m, g, k, c] * features[m, g, j, c]
+                            grad_influence[m, row, j] += acc

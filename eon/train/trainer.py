@@ -42,6 +42,7 @@ from tensordict.nn import TensorDictSequential
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
+from eon.ops.allocator import reuse_freed_memory
 from eon.train.checkpoint import FORMAT, CheckpointError, load_checkpoint, model_differences, save_checkpoint
 from eon.train.distributed import (
     EpochSampler,
@@ -325,6 +326,8 @@ class Trainer:
     def _fit(self, resume, max_steps: int | None) -> dict:
         if self.config.num_threads:
             torch.set_num_threads(self.config.num_threads)
+        if self.device.type == "cpu":
+            reuse_freed_memory()  # each step's large temporaries reuse the last step's memory
         path = self._resume_path(resume)
         if path is not None:
             self.load(path)

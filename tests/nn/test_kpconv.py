@@ -270,3 +270,27 @@ def test_sparse_backbone_from_config_matches_dense(name):
     dense, sparse = built["dense"](xyz, xyz[..., 2:]), built["sparse"](xyz, xyz[..., 2:])
     assert torch.equal(sparse[0], dense[0]) and torch.equal(sparse[2], dense[2])  # the same seeds
     torch.testing.assert_close(sparse[1], dense[1], rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_compiled_and_torch_sparse_sums_agree_with_gradients(dtype):
+    """The CPU path (numba, `_CompiledKernelSum`) and the any-device path (`_triple_kernel_sum`,
+    what CUDA runs) give the same sums and gradients."""
+    from eon.nn.kpconv import _CompiledKernelSum, _triple_kernel_sum
+
+    gen = torch.Generator().manual_seed(3)
+    m, k, n, g, c = 7, 15, 9, 4, 5
+    influence = torch.rand(m, k, n, generator=gen, dtype=dtype).sub(0.8).clamp_min(0.0).requires_grad_()
+    features = torch.randn(m, g, n, c, generator=gen, dtype=dtype).requires_grad_()
+    order = torch.stack([torch.randperm(k, generator=gen) for _ in range(g)])
+    grad = torch.randn(m, g, k, c, generator=gen, dtype=dtype)
+    results = []
+    for fn in (lambda: _CompiledKernelSum.apply(influence, features, order),
+               lambda: _triple_kernel_sum(influence.reshape(-1), features.reshape(-1, c), order, k, n).view(m, g, k, c)):
+        out = fn()
+        d_influence, d_features = torch.autograd.grad(out, (influence, features), grad)
+        results.append((out, d_influence * (influence > 0), d_features))
+    for a, b in zip(*results):
+        torch.testing.assert_close(a, b)
+    reference = torch.einsum("mgkn,mgnc->mgkc", influence.detach()[:, order], features.detach())
+    torch.testing.assert_close(results[0][0], reference)
