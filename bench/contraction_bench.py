@@ -5,7 +5,8 @@ configs' largest layer (8 rooms x 384 centres, 16 neighbours, 15 kernel points, 
 channels, 32 output channels, C_4):
 
 - contraction over the neighbours, as EON computes it (one [K,n] @ [n,C] per branch, the
-  influence rows permuted per branch) and folded (one [K,n] @ [n,G*C] for all branches, then each
+  influence rows permuted per branch), the sparse one (`model.kpconv.impl=sparse`, compiled,
+  at the measured 6% density) and folded (one [K,n] @ [n,G*C] for all branches, then each
   branch's kernel rows picked from the result), beside the plain layer's single branch;
 - the per-kernel-point weights ([.., K*C] @ [K*C, C']) for G branches and for one;
 - batch norm of [N,C,G] features in that layout and in the channels-last one EON uses;
@@ -39,6 +40,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=5)
     args = parser.parse_args()
+    from eon.nn.kpconv import sparse_kernel_sum
+    from eon.ops.allocator import reuse_freed_memory
+
+    reuse_freed_memory()  # as `eon` commands do (EON_SYSTEM_MALLOC=1 measures glibc's default)
     torch.set_num_threads(1)
     torch.manual_seed(0)
     centres, n, k, c_in, c_out, g = 8 * 384, 16, 15, 64, 32, 4
@@ -57,6 +62,12 @@ def main() -> None:
     def contraction_folded():
         weighted = (influence @ folded).view(centres, k * g, c_in).index_select(1, rows)
         weighted.backward(torch.ones(centres, g * k, c_in))
+
+    # the measured density (the table below): about 6% of the (kernel point, neighbour) pairs
+    sparse_influence = influence * (torch.rand(centres, k, n) < 0.06)
+
+    def contraction_sparse():
+        sparse_kernel_sum(sparse_influence, per_branch, sigma).backward(torch.ones(centres, g, k, c_in))
 
     def contraction_plain():
         (influence @ plain).backward(torch.ones(centres, k, c_in))
@@ -80,6 +91,7 @@ def main() -> None:
     rows_out = [
         ("contraction, EON per branch (as shipped)", contraction_per_branch),
         ("contraction, EON folded [n, G*C] + row pick", contraction_folded),
+        ("contraction, EON sparse (model.kpconv.impl=sparse; 6% non-zero)", contraction_sparse),
         ("contraction, plain (one branch)", contraction_plain),
         ("kernel weights, EON (G branches)", weights(weighted_g)),
         ("kernel weights, plain", weights(weighted_1)),
