@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench screenshots clean
+.PHONY: install demo test bench gpu-check screenshots clean
 
 $(STAMP): pyproject.toml
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -24,6 +24,10 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/pip install --quiet -e '.[test,bench]'
 	$(VENV)/bin/python bench/performance.py
+
+# on a machine with a CUDA device: 100 training steps, eon verify and inference timing on the GPU
+gpu-check: $(STAMP)
+	$(VENV)/bin/python bench/gpu_check.py
 
 # the README's pictures (docs/*.png) from runs/demo (`make demo`) and a short training, rendered by
 # the rerun viewer headless; needs Xvfb and a Vulkan driver (Debian: xvfb mesa-vulkan-drivers)

@@ -72,7 +72,7 @@ class TrainConfig:
     bn_momentum_step: int = 20
     bn_momentum_min: float = 0.001
     grad_clip_norm: float | None = None
-    amp: bool = False  # CUDA only: bf16 autocast where supported, else fp16 + GradScaler
+    amp: bool = False  # mixed precision: bf16 autocast (CUDA without bf16: fp16 + GradScaler); weights stay float32
     seed: int = 0
     checkpoint_every: int = 0  # steps; 0 = only at epoch ends and at the end
     log_every: int = 10  # steps
@@ -278,11 +278,11 @@ class Trainer:
         self.optimizer = build_optimizer(self.net, config)
         self.sampler = EpochSampler(len(train_dataset), config.seed, self.dist.rank, self.dist.world_size)
 
-        self.amp_dtype = None
+        self.amp_dtype = None  # the autocast dtype of the forward pass and loss, None: float32
         if config.amp and device.type == "cuda":
             self.amp_dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
         elif config.amp:
-            warnings.warn("amp needs CUDA; training in float32 on CPU", stacklevel=2)
+            self.amp_dtype = torch.bfloat16  # CPU autocast: matmuls and convolutions in bf16
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp_dtype == torch.float16)
 
         self.step = 0  # optimizer steps done

@@ -1,4 +1,5 @@
 import json
+import math
 import os
 import signal
 import subprocess
@@ -245,10 +246,25 @@ def test_config_from_dict():
         TrainConfig.from_dict({"lrr": 1.0})
 
 
-def test_amp_on_cpu_warns_and_trains_in_float32(tmp_path):
-    with pytest.warns(UserWarning, match="amp needs CUDA"):
-        trainer = make_trainer(tmp_path, amp=True, epochs=1, device="cpu", grad_clip_norm=1.0)
-    assert trainer.fit()["step"] == 3
+def test_amp_on_cpu_trains_a_detector_with_bf16_matmuls_and_float32_weights(tmp_path):
+    from eon.experiment import build_dataset, build_model, load_experiment
+    from eon.pipeline import make_collate
+    from tests.detectors.tiny import TINY_OVERRIDES
+
+    config = load_experiment("procedural_eon_votenet", [*TINY_OVERRIDES, "train.batch_size=2", "train.amp=true",
+                                                        "train.device=cpu", "train.epochs=1", "train.log_every=1"])
+    detector, loss = build_model(config)
+    seen = []
+    linear = next(m for m in detector.modules() if isinstance(m, torch.nn.Linear))
+    linear.register_forward_hook(lambda module, args, out: seen.append(out.dtype))
+    trainer = Trainer(detector, loss, build_dataset(config.data, "train", train=True),
+                      make_collate(config.data.max_objects), config.train, tmp_path)
+    assert trainer.amp_dtype == torch.bfloat16
+    assert trainer.fit(max_steps=2)["step"] == 2
+    assert seen and set(seen) == {torch.bfloat16}  # the forward ran under bf16 autocast
+    assert all(p.dtype == torch.float32 and torch.isfinite(p).all() for p in detector.parameters())
+    rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [1, 2] and all(math.isfinite(r["loss/total"]) for r in rows)
 
 
 def test_num_threads_sets_the_processes_torch_threads(tmp_path):
