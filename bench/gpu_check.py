@@ -3,7 +3,7 @@
     python bench/gpu_check.py [--device cuda] [--steps 100] [--out runs/gpu_check]
 
 1. trains ``--steps`` steps of procedural_eon_votenet on the device (`eon.pipeline.train`) and
-   evaluates it on the validation rooms (mAP@0.25 / 0.5);
+   evaluates its last checkpoint on ``--eval-scenes`` validation rooms (mAP@0.25 / 0.5);
 2. checks the equivariance contract of every EON config in ``VERIFY_CONFIGS`` on the device
    (`eon.verify`: the tie rules must hold with the device's kernels too), with
    ``torch.use_deterministic_algorithms(True, warn_only=True)`` so every non-deterministic op the
@@ -40,12 +40,14 @@ def train_and_evaluate(device: str, steps: int, out: Path, overrides: list[str],
     start = time.perf_counter()
     train(config, out / "train", max_steps=steps)
     seconds = time.perf_counter() - start
+    # stopped by max_steps inside an epoch, `train` evaluates nothing: evaluate the last checkpoint
     detector = load_detector(config, out / "train" / "checkpoints" / "last.pt", device=device)
-    result = evaluate(detector, build_dataset(config.data, "val", train=False), config, max_scenes=eval_scenes)
+    rooms = build_dataset(config.data, "val", train=False)
+    result = evaluate(detector, rooms, config, max_scenes=eval_scenes)
     return [f"### Training: {TRAIN_CONFIG}, {steps} steps on {device}", "",
-            f"{seconds:.0f} s including the evaluations at the end ({config.train.batch_size * steps / seconds:.1f} "
-            f"scenes/s); val mAP@0.25 {100 * result['mAP@0.25']:.1f}, mAP@0.5 {100 * result['mAP@0.5']:.1f} "
-            f"on {min(eval_scenes, len(build_dataset(config.data, 'val', train=False)))} rooms.", ""]
+            f"{seconds:.0f} s ({config.train.batch_size * steps / seconds:.1f} scenes/s); val mAP@0.25 "
+            f"{100 * result['mAP@0.25']:.1f}, mAP@0.5 {100 * result['mAP@0.5']:.1f} on "
+            f"{min(eval_scenes, len(rooms))} rooms.", ""]
 
 
 def verify_on(device: str, names, overrides: list[str]) -> tuple[list[str], bool]:

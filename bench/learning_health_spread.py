@@ -98,14 +98,15 @@ def report(records: list[dict], min_step: int = 200) -> str:
                      + " | ".join(f"{name}: best mAP / lowest ratio" for name in sabotages) + " |")
         lines.append("|---" * (3 + len(sabotages)) + "|")
         curves = [windowed(r) for r in healthy]
+        broken_curves = {name: [windowed(r) for r in records if r["config"] == config and r["sabotage"] == name]
+                         for name in sabotages}
         steps = sorted(set.intersection(*(set(c) for c in curves)))
         for step in (s for s in steps if s >= min_step):
             maps = [c[step][0] for c in curves]
             ratios = [c[step][1] for c in curves]
             cells = []
             for name in sabotages:
-                broken = [windowed(r)[step] for r in records if r["config"] == config and r["sabotage"] == name
-                          and step in windowed(r)]
+                broken = [c[step] for c in broken_curves[name] if step in c]
                 cells.append(f"{max(b[0] for b in broken):.3f} / {min(b[1] for b in broken):.3f} ({len(broken)} runs)")
             lines.append(f"| {step} | {min(maps):.3f} / {statistics.median(maps):.3f} / {max(maps):.3f} | "
                          f"{min(ratios):.3f} / {statistics.median(ratios):.3f} / {max(ratios):.3f} | "

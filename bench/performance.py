@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import resource
 import statistics
 import subprocess
@@ -120,26 +121,16 @@ def _config(name: str, points: int | None, train: bool, extra=()):
 
 
 def child_inference(spec: dict) -> dict:
+    """One detector's inference time, peak and working memory (the scaling section)."""
     import torch
-
-    from eon.data.collate import collate_scenes
-    from eon.experiment import build_dataset, build_model
-    from eon.nn import count_parameters
-    from eon.train.trainer import SeededScenes
 
     device = torch.device(spec["device"])
     config = _config(spec["config"], spec["points"], train=False)
-    torch.manual_seed(0)
-    detector = build_model(config)[0].eval().to(device)
-    params = count_parameters(detector)
-    scene = SeededScenes(build_dataset(config.data, "val", train=False), 0, 0)[0]
-    batch = collate_scenes([scene], config.data.max_objects).to(device)
+    infer, detector, _ = _inference_step(config, device)
     before = _peak_mb(device)
-    with torch.no_grad():
-        ms = _median_ms(lambda: detector(batch.clone()), device, spec["runs"])
+    ms = _median_ms(infer, device, spec["runs"])
     peak = _peak_mb(device)
-    return {"ms": ms, "peak_mb": peak, "working_mb": peak - before, "points": int(batch["points"].shape[1]),
-            "params_m": params / 1e6}
+    return {"ms": ms, "peak_mb": peak, "working_mb": peak - before, "points": config.data.num_points}
 
 
 def _inference_step(config, device):
@@ -303,10 +294,12 @@ CHILDREN = {"inference": child_inference, "group": child_group, "matmul": child_
             "profile": child_profile}
 
 
-def measure(kind: str, threads: int, **spec) -> dict:
-    """Run one measurement in a child process (its own peak memory); {} with 'error' on failure."""
+def measure(kind: str, threads: int, env: dict | None = None, **spec) -> dict:
+    """Run one measurement in a child process (its own peak memory; ``env`` added to its
+    environment); {} with 'error' on failure."""
     command = [sys.executable, __file__, "--child", json.dumps({"kind": kind, "threads": threads, **spec})]
-    done = subprocess.run(command, capture_output=True, text=True, cwd=REPO)
+    done = subprocess.run(command, capture_output=True, text=True, cwd=REPO,
+                          env=None if env is None else {**os.environ, **env})
     if done.returncode != 0:
         return {"error": (done.stderr.strip().splitlines() or ["failed"])[-1]}
     return json.loads(done.stdout.strip().splitlines()[-1])

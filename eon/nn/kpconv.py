@@ -22,9 +22,9 @@ The contraction over neighbours has two implementations with the same result to 
 the whole influence [K,n] with the features; "sparse" (`sparse_kernel_sum`) sums only the
 (centre, kernel point, neighbour) triples of non-zero influence, a few percent of them, as a
 neighbour lies within ``extent`` of few kernel points. Both share the influence and the weight
-application. At the shipped shapes on a CPU the sparse layer (forward + backward) measured
-0.8-0.9x the dense one's time for wide features (C_4 SA2, the FP levels) and 1.0-1.5x for
-narrow ones (the first layer, deeper C_4 SA layers, plain SA layers).
+application. On a CPU the sparse contraction is faster at the largest C_4 layer but not over a
+whole training step, where the weight application dominates (docs/results.md, `make bench` and
+bench/contraction_bench.py), so "dense" is the default.
 """
 
 from __future__ import annotations

@@ -3,8 +3,8 @@
 glibc serves every allocation above its mmap threshold (128 KiB to 32 MiB) with a fresh mmap and
 gives it back to the kernel when freed, so each training step page-faults its large temporaries
 in again. EON's C_N layers hold G = 4 times the plain layer's temporaries, so it pays most:
-EON-VoteNet's training step (procedural config, one thread) went from 1443 to 1009 ms while
-VoteNet's stayed at ~425 ms (docs/results.md; `EON_SYSTEM_MALLOC=1` measures without). With mmap off
+bench/allocator_bench.py measured EON-VoteNet's training step (procedural config, one thread)
+1418 -> 1107 ms, VoteNet's 415 -> 454 ms, peak RSS +10% (docs/results.md). With mmap off
 and the trim threshold high, freed blocks stay in the heap and the next step reuses them; the
 process keeps its peak memory instead of returning it between steps.
 """
