@@ -7,6 +7,7 @@ so it preserves equivariance exactly (EPN's "orientation channel communication")
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor, nn
 
 from eon.nn.mlp import batch_norm_channels
@@ -30,9 +31,21 @@ class GroupConv(nn.Module):
             raise ValueError(
                 f"GroupConv expects [..., {self.conv.in_channels}, {self.num_rotations}], got {list(x.shape)}"
             )
-        lead = x.shape[:-2]
-        out = self.conv(x.reshape(-1, x.shape[-2], x.shape[-1]))
-        return out.reshape(*lead, out.shape[-2], out.shape[-1])
+        # One matmul per group element g over the rows [x_{g-1}, x_g, x_{g+1}]: the circular
+        # Conv1d's arithmetic with its weights, faster on CPU than a convolution over a length-G
+        # signal. A roll of the group axis only reorders these identical calls, so it stays exact.
+        # (Measured not exact under a roll: the rows of one large matmul, torch.bmm's batch entries,
+        # and a transposed weight operand: their sum order depends on where the data lies.)
+        lead, channels = x.shape[:-2], x.shape[-2]
+        rows = x.reshape(-1, channels, self.num_rotations).movedim(-1, 0)  # [G, N, C_in]
+        stacked = torch.cat([rows.roll(1, dims=0), rows, rows.roll(-1, dims=0)], dim=-1)  # [G, N, 3*C_in]
+        weight = self.conv.weight.permute(2, 1, 0).reshape(-1, self.conv.out_channels).contiguous()  # [3*C_in, C_out]
+        # stored [N, G, C_out] (a channels-last view is returned): the batch norm that follows
+        # reads it without a copy
+        out = torch.stack([stacked[g] @ weight for g in range(self.num_rotations)], dim=-2)
+        if self.conv.bias is not None:
+            out = out + self.conv.bias
+        return out.reshape(*lead, self.num_rotations, self.conv.out_channels).movedim(-1, -2)
 
 
 class GroupMixBlock(nn.Module):

@@ -56,7 +56,12 @@ def test_backbone_is_equivariant(kind, g, train):
         r_xyz, r_f, r_index = net(rotate_points_by_element(xyz, m, g), height)
         assert torch.equal(r_index, seed_index)
         assert torch.equal(r_xyz, rotate_points_by_element(seed_xyz, m, g))
-        assert _rel(r_f, torch.roll(seed_f, m, -1)) < 1e-5
+        if train:
+            # batch statistics are sums whose order a roll changes: float noise through ~10 batch
+            # norms, measured up to 1.05e-5 (PointNet++, C_2, one thread); a broken layer gives O(1)
+            assert _rel(r_f, torch.roll(seed_f, m, -1)) < 5e-5
+        else:
+            assert torch.equal(r_f, torch.roll(seed_f, m, -1))
 
 
 def test_kpconv_backbone_c8_on_a_cloud_without_boundary_flips():

@@ -22,6 +22,32 @@ def test_group_conv_matches_explicit_circular_sum(g):
     assert _rel(conv(x), ref) < 1e-6
 
 
+@pytest.mark.parametrize("g", [1, 2, 4, 6])
+def test_group_conv_matches_a_circular_conv1d_with_its_weights(g):
+    # GroupConv computes the circular Conv1d as matmuls; the convolution is the reference
+    torch.manual_seed(3)
+    conv = GroupConv(6, 5, g).double()
+    x = torch.randn(4, 9, 6, g, dtype=torch.float64, requires_grad=True)
+    out = conv(x)
+    ref = conv.conv(x.reshape(-1, 6, g)).reshape(4, 9, 5, g)
+    assert _rel(out, ref) < 1e-12
+    grad = torch.randn_like(out)
+    got = torch.autograd.grad(out, [x, conv.conv.weight, conv.conv.bias], grad)
+    want = torch.autograd.grad(ref, [x, conv.conv.weight, conv.conv.bias], grad)
+    assert all(_rel(a, b) < 1e-12 for a, b in zip(got, want))
+
+
+@pytest.mark.parametrize("g", [2, 4, 8])
+def test_group_conv_roll_is_bitwise_at_realistic_sizes(g):
+    # float32, thousands of rows: a roll of the group axis must give exactly the rolled output
+    torch.manual_seed(4)
+    conv = GroupConv(64, 64, g, bias=False)
+    x = torch.randn(3000, 64, g)
+    out = conv(x)
+    for m in range(1, g):
+        assert torch.equal(conv(torch.roll(x, m, -1)), torch.roll(out, m, -1))
+
+
 @pytest.mark.parametrize("g", [2, 4, 6])
 @pytest.mark.parametrize("train", [False, True])
 def test_group_mix_block_commutes_with_roll(g, train):
