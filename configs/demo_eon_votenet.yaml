@@ -11,9 +11,14 @@ description: "`eon demo`: EON-VoteNet (KPConv, C_4) on procedural rooms at a few
 #   fresh-clone demo gave 29.4 and 27.1 (seeds 0, 1; target 30); with the faster batch norm (a
 #   step 1.12 -> 0.9-1.0 s on 2 threads) 360 steps gave 36.6 (VoteNet 23.9) but took 615 s; 330
 #   steps and the rooms generated once for both models (data.procedural.cache_dir) fit 10 minutes.
+# - issue 25: with the memory reuse and the matmul group convolution a step takes ~0.44 s
+#   (EON-VoteNet) and ~0.20 s (VoteNet) on 2 threads, so 20 epochs = 600 steps fit the same 10
+#   minutes; 120 validation rooms (and 120 unusual ones) instead of 40, so a re-draw of the rooms
+#   moves the demo's mAP by less than a point (40 rooms: 2-3 points).
 # - lr 0.004 (300 steps, seed 0): 31.4 against 29.4; one run, within the seed spread: not taken.
 data:
   num_points: 3072
+  procedural: {num_val_scenes: 120}
 model:
   kpconv: {npoints: [768, 384, 192, 48], num_seeds: 384}
-train: {epochs: 11, lr_decay_epochs: [], bn_momentum_step: 8}
+train: {epochs: 20, lr_decay_epochs: [], bn_momentum_step: 8}

@@ -210,7 +210,7 @@ def cmd_predict(args) -> int:
 def cmd_demo(args) -> int:
     from eon.demo import run_demo
 
-    run_demo(out_dir=Path(args.out), quick=args.quick)
+    run_demo(out_dir=Path(args.out), quick=args.quick, seed=args.seed)
     return 0
 
 
@@ -339,6 +339,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="train EON-VoteNet and VoteNet on procedural scenes and compare")
     p.add_argument("--out", default="runs/demo")
     p.add_argument("--quick", action="store_true", help="a much shorter run (smoke test)")
+    p.add_argument("--seed", type=int, default=0, help="training seed of both models (the rooms stay the same)")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("prepare", help="prepare a real dataset")

@@ -26,12 +26,15 @@ from eon.train.checkpoint import load_checkpoint
 
 DEMO_CONFIGS = {"VoteNet": "demo_votenet", "EON-VoteNet": "demo_eon_votenet"}
 # what the demo should show (issue "detectors that learn"): val mAP@0.25, percent
-DEMO_TARGETS = {"VoteNet": 15.0, "EON-VoteNet": 30.0}
+DEMO_TARGETS = {"VoteNet": 25.0, "EON-VoteNet": 45.0}
 
 
-def run_demo(out_dir: str | Path = "runs/demo", quick: bool = False) -> dict:
+def run_demo(out_dir: str | Path = "runs/demo", quick: bool = False, seed: int = 0) -> dict:
+    """``seed``: the training seed of both models (initial weights, data order, augmentation);
+    the rooms stay the same."""
     out_dir = Path(out_dir)
     overrides = ["train.epochs=1", "data.procedural.num_train_scenes=8", "data.procedural.num_val_scenes=2"] if quick else []
+    overrides.append(f"train.seed={seed}")
     # the second model reads the rooms the first generated (~25 s of generation)
     overrides.append(f"data.procedural.cache_dir={out_dir / 'rooms'}")
     results, detectors, configs = {}, {}, {}

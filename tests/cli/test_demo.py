@@ -13,7 +13,7 @@ def test_quick_demo_trains_both_compares_and_records(tmp_path, capsys):
         assert set(method) == {"val", "unusual"}
         assert 0.0 <= method["val"]["mAP@0.25"] <= 1.0
     assert "procedural val split, AP@0.25" in out and "mAP summary" in out
-    assert "val mAP@0.25 targets: VoteNet" in out and "vs target 30" in out
+    assert "val mAP@0.25 targets: VoteNet" in out and "vs target 45" in out
     # the trained EON model keeps the contract exactly, the trained VoteNet does not
     lines = {line.split()[0]: line for line in out.splitlines() if "worst box deviation" in line}
     assert "(exact)" in lines["EON-VoteNet"] and "(not equivariant)" in lines["VoteNet"], lines
