@@ -15,8 +15,10 @@ from __future__ import annotations
 import torch
 
 from eon.data.classes import PROCEDURAL_MEAN_SIZES
-from eon.detectors import DetectorConfig, build_detector
-from eon.detectors.group_free import GroupFreeConfig, build_group_free
+from eon.models.votenet.config import VoteNetConfig
+from eon.models.votenet.graph import build_votenet
+from eon.models.group_free.config import GroupFreeConfig
+from eon.models.group_free.graph import build_group_free
 from eon.nn import count_parameters
 
 PAPER = {("votenet", "kpconv"): "0.96M", ("votenet", "pointnet2"): "0.96M", ("eon_votenet", "kpconv"): "1.10M"}
@@ -28,10 +30,10 @@ def main() -> None:
     for backbone in ("kpconv", "pointnet2"):
         for detector in DETECTORS:
             n = 1 if detector in ("votenet", "votenet_nocs") else 4
-            config = DetectorConfig(detector=detector, backbone=backbone, num_rotations=n, num_classes=10,
+            config = VoteNetConfig(detector=detector, backbone=backbone, num_rotations=n, num_classes=10,
                                     num_heading_bins=12, num_proposals=256)
             torch.manual_seed(0)
-            model = build_detector(config, PROCEDURAL_MEAN_SIZES)
+            model = build_votenet(config, PROCEDURAL_MEAN_SIZES)
             total = count_parameters(model)
             seeds = count_parameters(model["seeds"])
             paper = PAPER.get((detector, backbone), "")

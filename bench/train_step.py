@@ -29,15 +29,16 @@ def run_one(args) -> None:
     from eon.data.collate import collate_scenes
     from eon.data.procedural import ProceduralIndoor
     from eon.data.transforms import Compose, HeightFeature, ResamplePoints
-    from eon.detectors import DetectorConfig, LossConfig, build_detector, build_loss
+    from eon.models.votenet.config import VoteNetConfig, VoteNetLossConfig
+    from eon.models.votenet.graph import build_votenet, build_votenet_loss
 
     if args.threads:
         torch.set_num_threads(args.threads)
     n = 1 if args.detector in ("votenet", "votenet_nocs") else 4
-    config = DetectorConfig(detector=args.detector, backbone=args.backbone, num_rotations=n)
+    config = VoteNetConfig(detector=args.detector, backbone=args.backbone, num_rotations=n)
     torch.manual_seed(0)
-    model = build_detector(config, PROCEDURAL_MEAN_SIZES).train()
-    loss_module = build_loss(config, LossConfig(), model)
+    model = build_votenet(config, PROCEDURAL_MEAN_SIZES).train()
+    loss_module = build_votenet_loss(config, VoteNetLossConfig(), model)
     optimiser = torch.optim.Adam(model.parameters(), lr=1e-3)
     transform = Compose([ResamplePoints(args.points, seed=0), HeightFeature()])
     dataset = ProceduralIndoor("train", args.batch, seed=0, transform=transform)

@@ -1,7 +1,7 @@
 """YAML configs mapped one-to-one onto dataclasses, validated with errors that name the key and file.
 
 A config file is a nested mapping whose sections are the constructor arguments of the objects it
-builds (``DetectorConfig``, ``TrainConfig``, ...). ``from_dict`` checks every key against the
+builds (``VoteNetConfig``, ``TrainConfig``, ...). ``from_dict`` checks every key against the
 dataclass fields (an unknown or mistyped key is an error naming it, the file and the closest
 allowed key), converts values to the annotated types, and lets the dataclass's own
 ``__post_init__`` validate ranges. ``key=value`` overrides (dotted keys, YAML values) are applied to

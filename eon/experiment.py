@@ -1,8 +1,8 @@
 """An experiment = one YAML file in configs/: data, model, loss, training, evaluation, telemetry.
 
 Each section maps one-to-one onto the constructor arguments of what it builds:
-``model`` -> `eon.detectors.DetectorConfig` (VoteNet family; `GroupFreeConfig` / `PointRCNNConfig`
-when ``model.detector`` names one of those families), ``loss`` -> `LossConfig`, ``train`` ->
+``model`` and ``loss`` -> the dataclasses of the family that ``model.detector`` names (`eon.models.FAMILIES`:
+`VoteNetConfig` / `VoteNetLossConfig` by default), ``train`` ->
 `eon.train.TrainConfig`, ``telemetry`` -> `eon.telemetry.TelemetryConfig`, ``data`` ->
 `DataConfig` below (the dataset and its transforms). `load_experiment` validates the file (an
 unknown or mistyped key is an error naming it and the file) and applies ``key=value`` overrides.
@@ -11,16 +11,16 @@ unknown or mistyped key is an error naming it and the file) and applies ``key=va
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, make_dataclass
 from pathlib import Path
 from typing import Literal
 
 import torch
 
 from eon.config import ConfigError, apply_overrides, from_dict, load_yaml, to_dict
-from eon.detectors.config import DetectorConfig, LossConfig
-from eon.detectors.group_free import GROUP_FREE_DETECTORS, GroupFreeConfig, GroupFreeLossConfig
-from eon.detectors.pointrcnn import POINTRCNN_DETECTORS, PointRCNNConfig, PointRCNNLossConfig
+from eon.data.datasets import DATASETS, Transformed, dataset_kind
+from eon.models import DEFAULT_FAMILY, FAMILIES, family_name
+from eon.models.votenet.config import VoteNetConfig, VoteNetLossConfig
 from eon.telemetry.config import TelemetryConfig
 from eon.train.trainer import TrainConfig
 
@@ -66,9 +66,6 @@ class StreetDataConfig:
     def __post_init__(self):
         if self.num_train_scenes < 1 or self.num_val_scenes < 1:
             raise ValueError("num_train_scenes and num_val_scenes must be >= 1")
-
-
-OUTDOOR_DATASETS = ("procedural_street", "kitti")
 
 
 @dataclass
@@ -126,8 +123,7 @@ class DataConfig:
     eval_splits: procedural ``val`` and/or ``unusual`` (orientations unusual for the layout).
     """
 
-    dataset: Literal["procedural", "scannet_scan2cad", "sunrgbd", "scannet18", "procedural_street", "kitti",
-                     "custom"] = "procedural"
+    dataset: str = "procedural"  # a key of eon.data.datasets.DATASETS
     root: str | None = None
     num_points: int = 40000
     max_objects: int = 64
@@ -141,9 +137,10 @@ class DataConfig:
     def __post_init__(self):
         if self.num_points < 1 or self.max_objects < 1:
             raise ValueError("num_points and max_objects must be >= 1")
-        if self.dataset not in ("procedural", "procedural_street") and not self.root:
+        kind = dataset_kind(self.dataset)
+        if kind.needs_root and not self.root:
             raise ValueError(f"dataset {self.dataset!r} needs data.root (the dataset folder or file)")
-        allowed = {"procedural": ("val", "unusual"), "procedural_street": ("val",)}.get(self.dataset, ("train", "val", "test"))
+        allowed = kind.eval_splits
         for split in self.eval_splits:
             if split not in allowed:
                 raise ValueError(f"eval split {split!r} is not one of {allowed} for dataset {self.dataset!r}")
@@ -151,7 +148,7 @@ class DataConfig:
     @property
     def feature_channels(self) -> int:
         """Input feature width after the transforms: height (+ RGB when use_color); outdoor: intensity."""
-        if self.dataset in OUTDOOR_DATASETS:
+        if DATASETS[self.dataset].outdoor:
             return 1
         return 1 + (3 if self.use_color else 0)
 
@@ -172,8 +169,8 @@ class ExperimentConfig:
     name: str = "experiment"
     description: str = ""
     data: DataConfig = field(default_factory=DataConfig)
-    model: DetectorConfig = field(default_factory=DetectorConfig)
-    loss: LossConfig = field(default_factory=LossConfig)
+    model: VoteNetConfig = field(default_factory=VoteNetConfig)
+    loss: VoteNetLossConfig = field(default_factory=VoteNetLossConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     telemetry: TelemetryConfig = field(default_factory=lambda: TelemetryConfig(enabled=False))
@@ -213,16 +210,6 @@ def _resolve_custom(config: ExperimentConfig) -> None:
         up_axis=info["up_axis"], units=info["units"], bin_features=int(info["bin_features"]),
     )
     config.model.num_classes = len(info["classes"])
-
-
-def custom_data(data: DataConfig) -> CustomDataConfig:
-    """``data.custom`` filled in (see `CustomDataConfig`); ValueError when ``data.root`` is not prepared."""
-    if not data.custom.classes:
-        from eon.data.custom import read_dataset_info
-
-        read_dataset_info(data.root)  # raises: no dataset.json there
-        raise ValueError(f"{data.root} was prepared after this config was loaded; load the config again")
-    return data.custom
 
 
 def resolve_config_path(name_or_path: str | Path) -> Path:
@@ -277,34 +264,35 @@ def _merge(base: dict, update: dict) -> dict:
     return out
 
 
-@dataclass
-class PointRCNNExperimentConfig(ExperimentConfig):
-    """An experiment whose model is PointRCNN / EON-PointRCNN (picked by ``model.detector``)."""
-
-    model: PointRCNNConfig = field(default_factory=PointRCNNConfig)
-    loss: PointRCNNLossConfig = field(default_factory=PointRCNNLossConfig)
-
-
-@dataclass
-class GroupFreeExperimentConfig(ExperimentConfig):
-    """An experiment whose model is Group-Free-3D / EON-Liu et al. (picked by ``model.detector``)."""
-
-    model: GroupFreeConfig = field(default_factory=GroupFreeConfig)
-    loss: GroupFreeLossConfig = field(default_factory=GroupFreeLossConfig)
+# the experiment dataclass of each detector family: ExperimentConfig with that family's model and loss
+def _experiment_dataclass(family) -> type:
+    cls = make_dataclass(f"{family.config.__name__.removesuffix('Config')}ExperimentConfig",
+                         [("model", family.config, field(default_factory=family.config)),
+                          ("loss", family.loss_config, field(default_factory=family.loss_config))],
+                         bases=(ExperimentConfig,))
+    cls.__module__ = __name__
+    return cls
 
 
-def experiment_class(data: dict) -> type:
-    """The experiment dataclass for a raw config mapping: ``model.detector`` picks the model family."""
+EXPERIMENT_CLASSES = {name: ExperimentConfig if name == DEFAULT_FAMILY else _experiment_dataclass(family)
+                      for name, family in FAMILIES.items()}
+
+
+def experiment_class(data: dict, source: str = "<config>") -> type:
+    """The experiment dataclass for a raw config mapping: ``model.detector`` picks the model family
+    (an unknown detector is an error listing the known ones)."""
     model = data.get("model")
-    if isinstance(model, dict) and model.get("detector") in POINTRCNN_DETECTORS:
-        return PointRCNNExperimentConfig
-    if isinstance(model, dict) and model.get("detector") in GROUP_FREE_DETECTORS:
-        return GroupFreeExperimentConfig
-    return ExperimentConfig
+    detector = model.get("detector") if isinstance(model, dict) else None
+    if detector is None:
+        return EXPERIMENT_CLASSES[DEFAULT_FAMILY]
+    try:
+        return EXPERIMENT_CLASSES[family_name(detector)]
+    except ValueError as error:
+        raise ConfigError(f"{source}: {error}") from None
 
 
 def experiment_from_dict(data: dict, source: str = "<config>") -> ExperimentConfig:
-    return from_dict(experiment_class(data), data, source=source)
+    return from_dict(experiment_class(data, source), data, source=source)
 
 
 def shipped_configs() -> list[Path]:
@@ -316,23 +304,7 @@ def shipped_configs() -> list[Path]:
 
 
 def class_names(data: DataConfig) -> tuple[str, ...]:
-    if data.dataset == "custom":
-        return custom_data(data).classes
-    if data.dataset in OUTDOOR_DATASETS:
-        from eon.data.kitti import KITTI_CLASSES
-
-        return KITTI_CLASSES
-    if data.dataset in ("procedural", "scannet_scan2cad"):
-        from eon.data.classes import SCAN2CAD_CLASSES
-
-        return SCAN2CAD_CLASSES
-    if data.dataset == "sunrgbd":
-        from eon.data.sunrgbd import SUNRGBD_CLASSES
-
-        return SUNRGBD_CLASSES
-    from eon.data.scannet import SCANNET18_CLASSES
-
-    return SCANNET18_CLASSES
+    return DATASETS[data.dataset].classes(data)
 
 
 def scene_transform(data: DataConfig, train: bool):
@@ -345,7 +317,7 @@ def scene_transform(data: DataConfig, train: bool):
     from eon.data import transforms as T
 
     steps = [T.ResamplePoints(data.num_points)]
-    if data.dataset in OUTDOOR_DATASETS:  # keep the intensity feature, no height feature
+    if DATASETS[data.dataset].outdoor:  # keep the intensity feature, no height feature
         if train and data.augment.flip:  # lidar x is forward: mirror left/right (y -> -y)
             steps.append(T.RandomFlip(axis="y"))
         if train and data.augment.rotate_degrees > 0:
@@ -375,98 +347,14 @@ def build_dataset(data: DataConfig, split: str, train: bool):
     """The dataset of ``split`` with its transform (training augmentation when ``train``).
 
     Wrap it in `eon.train.trainer.SeededScenes` (the trainer does) for reproducible draws."""
-    transform = scene_transform(data, train)
-    if data.dataset == "procedural":
-        from eon.data.procedural import ProceduralIndoor
-
-        p = data.procedural
-        num = p.num_train_scenes if split == "train" else p.num_val_scenes
-        scenes = ProceduralIndoor(
-            split, num, seed=p.seed, orientation=p.orientation, occlusion=p.occlusion, noise=p.noise,
-            density=p.density, room_orientation=p.room_orientation, room_jitter_degrees=p.room_jitter_degrees,
-        )
-        if p.cache_dir is not None:
-            from eon.data.procedural import RoomFileCache
-
-            return _Transformed(RoomFileCache(scenes, p.cache_dir), transform)
-        return _Transformed(_Cached(scenes) if p.cache else scenes, transform)
-    if data.dataset == "procedural_street":
-        from eon.data.procedural_street import ProceduralStreet
-
-        p = data.street
-        num = p.num_train_scenes if split == "train" else p.num_val_scenes
-        return ProceduralStreet(split, num, seed=p.seed, fov_deg=p.fov_deg, noise=p.noise, dropout=p.dropout,
-                                transform=transform)
-    if data.dataset == "kitti":
-        from eon.data.kitti import KittiDataset
-
-        frames_file = Path(data.root) / "ImageSets" / f"{split}.txt"
-        frames = frames_file.read_text().split() if frames_file.is_file() else None
-        return _Transformed(KittiDataset(data.root, "training", frames=frames, fov_crop=True), transform)
-    if data.dataset == "scannet_scan2cad":
-        from eon.data.scan2cad import ScanNetScan2CAD
-
-        return _Transformed(ScanNetScan2CAD(data.root, split), transform)
-    if data.dataset == "custom":
-        from eon.data.custom import CustomDataset
-
-        scenes = CustomDataset(data.root, split, num_features=3 if data.use_color else None)
-        if scenes.classes != custom_data(data).classes:
-            raise ValueError(f"{data.root} holds classes {', '.join(scenes.classes)}, but this experiment (or "
-                             f"checkpoint) was made for {', '.join(data.custom.classes)}")
-        return _Transformed(scenes, transform)
-    if data.dataset == "sunrgbd":
-        from eon.data.sunrgbd import SunRGBDVoteNet
-
-        return _Transformed(SunRGBDVoteNet(Path(data.root) / split), transform)
-    from eon.data.scannet import ScanNetMMDet3D
-
-    return _Transformed(ScanNetMMDet3D(data.root), transform)
-
-
-class _Cached(torch.utils.data.Dataset):
-    """Memoise the scenes of a deterministic dataset (generated once, then reused every epoch)."""
-
-    def __init__(self, dataset):
-        self.dataset, self.cache = dataset, {}
-        self.classes = getattr(dataset, "classes", None)
-
-    def __len__(self):
-        return len(self.dataset)
-
-    def __getitem__(self, index):
-        if index not in self.cache:
-            self.cache[index] = self.dataset[index]
-        return self.cache[index]
-
-
-class _Transformed(torch.utils.data.Dataset):
-    def __init__(self, dataset, transform):
-        self.dataset, self.transform = dataset, transform
-        self.classes = getattr(dataset, "classes", None)
-
-    def __len__(self):
-        return len(self.dataset)
-
-    def __getitem__(self, index):
-        return self.transform(self.dataset[index])
+    return Transformed(DATASETS[data.dataset].scenes(data, split), scene_transform(data, train))
 
 
 def mean_sizes(data: DataConfig) -> torch.Tensor:
     """[C,3] mean box sizes of the dataset's classes (the size clusters of the box coder)."""
-    if data.dataset == "procedural":
-        from eon.data.classes import PROCEDURAL_MEAN_SIZES
-
-        return PROCEDURAL_MEAN_SIZES.clone()
-    if data.dataset == "custom":
-        return torch.tensor(custom_data(data).mean_sizes, dtype=torch.float32)
-    if data.dataset in OUTDOOR_DATASETS:  # OpenPCDet's KITTI anchors: Car, Pedestrian, Cyclist (l, w, h)
-        return torch.tensor([[3.9, 1.6, 1.56], [0.8, 0.6, 1.73], [1.76, 0.6, 1.73]])
-    if data.dataset == "scannet_scan2cad":
-        from eon.data.prepare import default_splits_dir
-        from eon.data.scan2cad import scan2cad_mean_sizes
-
-        return torch.as_tensor(scan2cad_mean_sizes(default_splits_dir() / "scan2cad" / "mean_size.npy"), dtype=torch.float32)
+    sizes = DATASETS[data.dataset].mean_sizes
+    if sizes is not None:
+        return sizes(data)
     return estimate_mean_sizes(build_dataset(data, "train", train=False), len(class_names(data)))
 
 
@@ -482,24 +370,15 @@ def estimate_mean_sizes(dataset, num_classes: int, max_scenes: int = 500) -> tor
 
 
 def build_model(config: ExperimentConfig):
-    """(detector graph, loss module) for the experiment."""
-    from eon.detectors import build_detector, build_loss
-    from eon.detectors.group_free import build_group_free, build_group_free_loss
-    from eon.detectors.pointrcnn import build_pointrcnn, build_pointrcnn_loss
-
+    """(detector graph, loss module) for the experiment, by its family's builders (`eon.models.FAMILIES`)."""
     names = class_names(config.data)
     if config.model.num_classes != len(names):
         raise ConfigError(
             f"model.num_classes={config.model.num_classes} but dataset {config.data.dataset!r} has {len(names)} classes"
         )
-    if isinstance(config.model, PointRCNNConfig):
-        detector = build_pointrcnn(config.model, mean_sizes(config.data))
-        return detector, build_pointrcnn_loss(config.model, config.loss, detector)
-    if isinstance(config.model, GroupFreeConfig):
-        detector = build_group_free(config.model, mean_sizes(config.data))
-        return detector, build_group_free_loss(config.model, config.loss, detector)
-    detector = build_detector(config.model, mean_sizes(config.data))
-    return detector, build_loss(config.model, config.loss, detector)
+    family = FAMILIES[family_name(config.model.detector)]
+    detector = family.build(config.model, mean_sizes(config.data))
+    return detector, family.build_loss(config.model, config.loss, detector)
 
 
 def config_dict(config: ExperimentConfig) -> dict:

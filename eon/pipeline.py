@@ -16,7 +16,8 @@ from eon.data.collate import collate_scenes
 from eon.data.kitti import IMAGE_SHAPE, image_boxes, lidar_to_camera_boxes, observation_angle
 from eon.eval.indoor import IndoorEvaluator, format_table
 from eon.eval.kitti import KittiEvaluator, format_kitti_table, gt_frame_from_annotations
-from eon.experiment import OUTDOOR_DATASETS, ExperimentConfig, build_dataset, build_model, class_names, config_dict
+from eon.data.datasets import OUTDOOR_DATASETS
+from eon.experiment import ExperimentConfig, build_dataset, build_model, class_names, config_dict
 from eon.train.checkpoint import CheckpointError, load_checkpoint, model_differences
 from eon.train.trainer import SeededScenes, Trainer, resolve_device, seed_everything
 

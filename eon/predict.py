@@ -45,8 +45,8 @@ from eon.data.custom import (
 from eon.data.kitti import fov_mask, read_calib
 from eon.data.pointcloud_io import read_point_cloud, write_box_wireframes_ply
 from eon.data.schema import make_scene
+from eon.data.datasets import OUTDOOR_DATASETS
 from eon.experiment import (
-    OUTDOOR_DATASETS,
     ExperimentConfig,
     class_names,
     experiment_from_dict,

@@ -164,7 +164,8 @@ def pick_probe_object(scene: TensorDict, label: int | None = None) -> int:
 
 def probe_label(config) -> int | None:
     """The class of the object-level probe: Car for outdoor configs, any class indoors."""
-    from eon.experiment import OUTDOOR_DATASETS, class_names
+    from eon.data.datasets import OUTDOOR_DATASETS
+    from eon.experiment import class_names
 
     return class_names(config.data).index("Car") if config.data.dataset in OUTDOOR_DATASETS else None
 
@@ -176,7 +177,8 @@ def probe_batch(config, num_scenes: int = 2) -> TensorDict:
     from dataclasses import replace
 
     from eon.data.collate import collate_scenes
-    from eon.experiment import OUTDOOR_DATASETS, build_dataset
+    from eon.data.datasets import OUTDOOR_DATASETS
+    from eon.experiment import build_dataset
     from eon.train.trainer import SeededScenes
 
     if num_scenes < 1:

@@ -20,12 +20,10 @@ from eon.data.classes import SCAN2CAD_CLASSES
 
 
 def open_dataset(dataset_dir_or_file):
-    """The dataset at ``dataset_dir_or_file`` (see the module table); it has a ``classes`` tuple."""
-    from eon.data.kitti import KittiDataset
+    """The dataset at ``dataset_dir_or_file`` (see the module table; each dataset's ``recognise`` in
+    `eon.data.datasets.DATASETS`); it has a ``classes`` tuple."""
+    from eon.data.datasets import DATASETS
     from eon.data.procedural import ProceduralIndoor
-    from eon.data.scan2cad import ScanNetScan2CAD
-    from eon.data.scannet import ScanNetMMDet3D
-    from eon.data.sunrgbd import SunRGBDMMDet3D, SunRGBDVoteNet
 
     if str(dataset_dir_or_file) == "procedural":
         dataset = ProceduralIndoor("val", num_scenes=100)
@@ -34,36 +32,16 @@ def open_dataset(dataset_dir_or_file):
     path = Path(dataset_dir_or_file)
     if not path.exists():
         raise ValueError(f"{path}: no such dataset file or folder")
+    for kind in DATASETS.values():
+        dataset = kind.recognise(path) if kind.recognise is not None else None
+        if dataset is not None:
+            return dataset
     if path.is_dir():
-        if (path / "dataset.json").is_file():
-            from eon.data.custom import CustomDataset
-
-            return CustomDataset(path)
-        if any(path.glob("scene*.npz")):
-            return ScanNetScan2CAD(path)
-        if (path / "velodyne").is_dir():
-            return KittiDataset(path.parent, path.name)
-        if (path / "training" / "velodyne").is_dir():
-            return KittiDataset(path, "training")
-        if any(path.glob("*_pc.npz")):
-            return SunRGBDVoteNet(path)
-        pickles = sorted(path.glob("*.pkl"))
-        if len(pickles) != 1:
-            raise ValueError(
-                f"{path}: not a recognised dataset folder (no scene*.npz, velodyne/, *_pc.npz, "
-                f"and {len(pickles)} .pkl files instead of one)"
-            )
-        path = pickles[0]
+        pickles = len(list(path.glob("*.pkl")))
+        raise ValueError(f"{path}: not a recognised dataset folder (no dataset.json, scene*.npz, velodyne/, "
+                         f"*_pc.npz, and {pickles} .pkl files instead of one mmdet3d info file)")
     if path.suffix == ".pkl":
-        from eon.data.safe_pickle import load_pickle
-
-        infos = load_pickle(path)
-        name = str(infos.get("metainfo", {}).get("DATASET", "")).upper() if isinstance(infos, dict) else ""
-        if name == "SCANNET":
-            return ScanNetMMDet3D(path)
-        if name == "SUNRGBD":
-            return SunRGBDMMDet3D(path)
-        raise ValueError(f"{path}: info pickle has metainfo.DATASET {name or None!r}; expected SCANNET or SUNRGBD")
+        raise ValueError(f"{path}: info pickle whose metainfo.DATASET is neither SCANNET nor SUNRGBD")
     raise ValueError(f"{path}: not a recognised dataset file (expected a folder or an info .pkl)")
 
 

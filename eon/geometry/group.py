@@ -106,3 +106,9 @@ def shift_group_axis(features: Tensor, k: int) -> Tensor:
 def _check_order(num_rotations: int) -> None:
     if not isinstance(num_rotations, int) or num_rotations < 1:
         raise ValueError(f"num_rotations must be a positive integer, got {num_rotations!r}")
+
+
+def rotate_by_matrices(rotation: Tensor, vectors: Tensor) -> Tensor:
+    """rotation [...,3,3] applied to vectors [...,3] (elementwise products and sums, no matmul, so
+    exact rotation matrices give exact results)."""
+    return (rotation * vectors.unsqueeze(-2)).sum(dim=-1)

@@ -138,15 +138,14 @@ class TrainConfig:
 
 def build_optimizer(net: nn.Module, config: TrainConfig) -> torch.optim.Optimizer:
     """Adam or AdamW over ``net``'s parameters. With ``decoder_lr_scale`` != 1 the parameters of
-    every `DecoderTransformer` (Group-Free-3D's attention layers, projections and positional
-    terms; not its prediction heads, as in the authors' code) form a second group whose learning
-    rate `set_lr` keeps at ``lr * decoder_lr_scale``; the first group is the rest."""
-    from eon.modules.group_free import DecoderTransformer
-
+    every module whose class says ``lr_group = "decoder"`` (Group-Free-3D's `DecoderTransformer`:
+    attention layers, projections and positional terms; not its prediction heads, as in the
+    authors' code) form a second group whose learning rate `set_lr` keeps at ``lr *
+    decoder_lr_scale``; the first group is the rest."""
     params = list(net.parameters())
     slow = set()
     if config.decoder_lr_scale != 1.0:
-        slow = {id(p) for m in net.modules() if isinstance(m, DecoderTransformer) for p in m.parameters()}
+        slow = {id(p) for m in net.modules() if getattr(m, "lr_group", None) == "decoder" for p in m.parameters()}
         if not slow:
             raise ValueError("train.decoder_lr_scale applies to a transformer decoder; this model has none "
                              "(set it to 1.0 or use group_free / eon_group_free)")

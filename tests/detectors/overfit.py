@@ -13,7 +13,7 @@ import torch
 
 from eon.data.collate import collate_scenes
 from eon.experiment import build_dataset, build_model, load_experiment
-from eon.modules.suspension import seed_labels
+from eon.stages.suspension import seed_labels
 from eon.pipeline import evaluate, make_collate
 from eon.train.trainer import SeededScenes, Trainer, seed_everything
 

@@ -12,12 +12,13 @@ from eon.data.classes import PROCEDURAL_MEAN_SIZES
 from eon.data.collate import collate_scenes
 from eon.data.procedural import ProceduralIndoor
 from eon.data.transforms import Compose, HeightFeature, ResamplePoints
-from eon.detectors import LossConfig, build_backbone, build_detector, build_loss
+from eon.models.votenet.config import VoteNetLossConfig
+from eon.models.votenet.graph import build_backbone, build_votenet, build_votenet_loss
 from eon.geometry.group import rotate_points_by_element, rotate_points_yaw
-from eon.losses.ablations import NocsLoss, RegionOrientationLoss, nocs_targets
-from eon.modules.full_eon import tie_break_orientation
-from eon.modules.nocs import NocsHead, procrustes_yaw
-from eon.modules.pre_suspension import ObjectFramePropagation
+from eon.models.votenet.ablations.losses import NocsLoss, RegionOrientationLoss, nocs_targets
+from eon.models.votenet.ablations.full_eon import tie_break_orientation
+from eon.models.votenet.ablations.nocs import NocsHead, procrustes_yaw
+from eon.models.votenet.ablations.pre_suspension import ObjectFramePropagation
 from eon.nn.backbones import count_parameters
 from eon.ops import knn
 from eon.verify import scene_equivariance
@@ -44,12 +45,12 @@ def _config(**kwargs):
 
 def _detector(seed=0, **kwargs):
     torch.manual_seed(seed)
-    return build_detector(_config(**kwargs), PROCEDURAL_MEAN_SIZES)
+    return build_votenet(_config(**kwargs), PROCEDURAL_MEAN_SIZES)
 
 
 def _train_once(model, config, batch):
     model.train()
-    losses = build_loss(config, LossConfig(), model)(model(batch.clone()))
+    losses = build_votenet_loss(config, VoteNetLossConfig(), model)(model(batch.clone()))
     losses["loss", "total"].backward()
     return losses
 
@@ -275,4 +276,4 @@ def test_new_detectors_reject_oracles_and_short_backbones():
     config = tiny_config(detector="pre_eon_votenet")
     config = replace(config, kpconv=replace(TINY_KPCONV, num_seeds=64))
     with pytest.raises(ValueError, match="at least one FP layer"):
-        build_detector(config, PROCEDURAL_MEAN_SIZES)
+        build_votenet(config, PROCEDURAL_MEAN_SIZES)

@@ -9,9 +9,10 @@ from eon.data.classes import PROCEDURAL_MEAN_SIZES
 from eon.data.collate import collate_scenes
 from eon.data.procedural import ProceduralIndoor
 from eon.data.transforms import Compose, HeightFeature, ResamplePoints
-from eon.detectors import LossConfig, build_detector, build_loss
+from eon.models.votenet.config import VoteNetLossConfig
+from eon.models.votenet.graph import build_votenet, build_votenet_loss
 from eon.nn.backbones import KPConvBackbone
-from eon.modules import SeedExtraction
+from eon.stages.seeds import SeedExtraction
 from eon.verify import object_size_change, pick_probe_object, scene_equivariance
 from tests.detectors.tiny import TINY_KPCONV, tiny_config
 
@@ -26,7 +27,7 @@ def batch():
 
 def _detector(seed=0, **kwargs):
     torch.manual_seed(seed)
-    return build_detector(tiny_config(**kwargs), PROCEDURAL_MEAN_SIZES).eval()
+    return build_votenet(tiny_config(**kwargs), PROCEDURAL_MEAN_SIZES).eval()
 
 
 @pytest.mark.parametrize("backbone", ["kpconv", "pointnet2"])
@@ -105,7 +106,7 @@ def test_n1_eon_computes_exactly_votenet(batch):
 def test_losses_train_every_detector(batch, detector):
     n = 1 if detector == "votenet" else 4
     model = _detector(detector=detector, num_rotations=n).train()
-    loss = build_loss(tiny_config(detector=detector, num_rotations=n), LossConfig(), model)
+    loss = build_votenet_loss(tiny_config(detector=detector, num_rotations=n), VoteNetLossConfig(), model)
     losses = loss(model(batch.clone()))
     assert losses.batch_size == torch.Size([])
     total = losses["loss", "total"]
@@ -121,7 +122,7 @@ def test_losses_train_every_detector(batch, detector):
 def test_oracles_use_ground_truth(batch):
     detector = _detector(oracle_orientation=True, oracle_segmentation=True)
     out = detector(batch.clone())
-    from eon.modules.suspension import seed_labels
+    from eon.stages.suspension import seed_labels
 
     labels = seed_labels(out, 4)
     fg = labels["foreground"]
@@ -135,7 +136,7 @@ def test_bad_configs_are_clear():
     with pytest.raises(ValueError, match="oracles need"):
         tiny_config(detector="votenet", num_rotations=1, oracle_orientation=True)
     with pytest.raises(ValueError, match="mean_sizes"):
-        build_detector(tiny_config(), torch.ones(3, 3))
+        build_votenet(tiny_config(), torch.ones(3, 3))
 
 
 def test_a_config_builds_the_same_initial_weights_every_time():

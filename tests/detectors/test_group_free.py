@@ -11,9 +11,10 @@ from eon.data.classes import PROCEDURAL_MEAN_SIZES
 from eon.data.collate import collate_scenes
 from eon.data.procedural import ProceduralIndoor
 from eon.data.transforms import Compose, HeightFeature, ResamplePoints
-from eon.detectors.group_free import GroupFreeConfig, GroupFreeLossConfig, build_group_free, build_group_free_loss
+from eon.models.group_free.config import GroupFreeConfig, GroupFreeLossConfig
+from eon.models.group_free.graph import build_group_free, build_group_free_loss
 from eon.geometry.group import group_matrices, rotate_boxes_by_element, rotate_points_by_element
-from eon.losses.group_free import kps_positives
+from eon.models.group_free.loss import kps_positives
 from eon.nn.transformer import AbsolutePositions, RelativePositions
 from eon.train.schedules import set_lr
 from eon.train.trainer import TrainConfig, build_optimizer

@@ -9,21 +9,15 @@ from eon.data.collate import collate_scenes
 from eon.data.labels import gather_per_point
 from eon.data.scannet import instance_from_boxes
 from eon.data.schema import make_scene
-from eon.detectors.config import PointNet2BackboneConfig
-from eon.detectors.pointrcnn import (
-    PointRCNNConfig,
-    PointRCNNLossConfig,
-    RefinementConfig,
-    RoISamplingConfig,
-    build_pointrcnn,
-    build_pointrcnn_loss,
-)
+from eon.models.backbones import PointNet2BackboneConfig
+from eon.models.pointrcnn.config import PointRCNNConfig, PointRCNNLossConfig, RefinementConfig, RoISamplingConfig
+from eon.models.pointrcnn.graph import build_pointrcnn, build_pointrcnn_loss
 from eon.geometry.boxes import points_in_boxes
 from eon.geometry.group import rotate_boxes_by_element, rotate_points_by_element, wrap_angle
-from eon.modules.pointrcnn_points import BinCoder
-from eon.modules.pointrcnn_refine import decode_residuals, encode_residuals
-from eon.modules.pointrcnn_roi import RoISelection, from_roi_frame, points_in_rois
-from eon.modules.suspension import seed_labels
+from eon.models.pointrcnn.points import BinCoder
+from eon.models.pointrcnn.refine import decode_residuals, encode_residuals
+from eon.models.pointrcnn.roi import RoISelection, from_roi_frame, points_in_rois
+from eon.stages.suspension import seed_labels
 from eon.verify import scene_equivariance
 
 MEAN_SIZES = torch.tensor([[3.9, 1.6, 1.56], [0.8, 0.6, 1.73], [1.76, 0.6, 1.73]])

@@ -9,14 +9,14 @@ import torch
 from tensordict import TensorDict
 
 from eon.config import ConfigError
-from eon.detectors.pointrcnn import PointRCNNConfig, PointRCNNLossConfig, RoISamplingConfig
+from eon.models.pointrcnn.config import PointRCNNConfig, PointRCNNLossConfig, RoISamplingConfig
 from eon.geometry.box_coder import BoxCoder
 from eon.geometry.group import wrap_angle
 from eon.geometry.iou import box_iou_3d
-from eon.losses.pointrcnn import PointRCNNLoss, corner_loss
-from eon.modules.pointrcnn_points import BinCoder
-from eon.modules.pointrcnn_refine import decode_residuals, encode_residuals
-from eon.modules.pointrcnn_roi import ROI_KEYS, RoISampling, RoISelection
+from eon.models.pointrcnn.loss import PointRCNNLoss, corner_loss
+from eon.models.pointrcnn.points import BinCoder
+from eon.models.pointrcnn.refine import decode_residuals, encode_residuals
+from eon.models.pointrcnn.roi import ROI_KEYS, RoISampling, RoISelection
 
 GT = torch.tensor([[0.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.3], [20.0, 0.0, 0.0, 0.8, 0.6, 1.7, 0.0]])
 

@@ -9,8 +9,12 @@ from torch import nn
 
 from eon.geometry.box_coder import BoxCoder
 from eon.geometry.group import group_matrices, wrap_angle
-from eon.modules import PostProcess, Resumption, Suspension, Voting, region_orientation_mode
-from eon.modules.suspension import orientation_weights
+from eon.stages.postprocess import PostProcess
+from eon.stages.resumption import Resumption
+from eon.stages.suspension import Suspension
+from eon.models.votenet.voting import Voting
+from eon.stages.orientation import region_orientation_mode
+from eon.stages.suspension import orientation_weights
 
 C, G = 3, 4
 

@@ -1,6 +1,7 @@
 """Tiny detector/experiment configs shared by the detector tests (seconds, not minutes)."""
 
-from eon.detectors import DetectorConfig, KPConvBackboneConfig, PointNet2BackboneConfig
+from eon.models.votenet.config import VoteNetConfig
+from eon.models.backbones import KPConvBackboneConfig, PointNet2BackboneConfig
 
 TINY_KPCONV = KPConvBackboneConfig(
     npoints=(256, 128, 64), radii=(0.3, 0.6, 1.2), nsamples=(16, 12, 8), channels=(8, 8, 16), fp_channels=16,
@@ -22,8 +23,8 @@ TINY_OVERRIDES = [
 ]
 
 
-def tiny_config(detector: str = "eon_votenet", backbone: str = "kpconv", num_rotations: int = 4, **kwargs) -> DetectorConfig:
-    return DetectorConfig(
+def tiny_config(detector: str = "eon_votenet", backbone: str = "kpconv", num_rotations: int = 4, **kwargs) -> VoteNetConfig:
+    return VoteNetConfig(
         detector=detector, backbone=backbone, num_rotations=num_rotations, kpconv=TINY_KPCONV, pointnet2=TINY_POINTNET2,
         num_proposals=16, aggregation_channels=(16, 16), seed_head_channels=(16,), **kwargs,
     )

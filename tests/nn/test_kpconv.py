@@ -254,7 +254,7 @@ def test_impl_is_validated_and_leaves_the_state_dict_alone():
 
 @pytest.mark.parametrize("name", ["procedural_eon_votenet", "procedural_votenet"])
 def test_sparse_backbone_from_config_matches_dense(name):
-    from eon.detectors import build_backbone
+    from eon.models.votenet.graph import build_backbone
     from eon.experiment import load_experiment
     from tests.detectors.tiny import TINY_OVERRIDES
 

@@ -12,7 +12,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
 
-from eon.geometry.group import group_matrices
+from eon.geometry.group import group_matrices, rotate_by_matrices
 from eon.nn.mlp import SharedMLP
 
 
@@ -58,7 +58,3 @@ class Voting(TensorDictModuleBase):
         return td
 
 
-def rotate_by_matrices(rotation: Tensor, vectors: Tensor) -> Tensor:
-    """rotation [...,3,3] applied to vectors [...,3] (elementwise products and sums, no matmul, so
-    exact rotation matrices give exact results)."""
-    return (rotation * vectors.unsqueeze(-2)).sum(dim=-1)

@@ -4,7 +4,7 @@ Stage 0 (`QueryProposal`) predicts a box from every query's own feature; each de
 1..L (`GroupFreeDecoder`) refines the query features by attention and predicts again with its own
 head. Every stage's box is anchored at the query's seed point p_i (not at the previous centre, as
 in the authors' code) and predicted in the query frame R_i (EON: the seed's g~; plain: the scene
-frame), then resumed: centre = p_i + R_i d, yaw = yaw_local + angle(R_i) (`eon.modules.resumption`).
+frame), then resumed: centre = p_i + R_i d, yaw = yaw_local + angle(R_i) (`eon.stages.resumption`).
 The previous stage's resumed box (detached) only feeds the next layer's positional terms.
 
 Keys: stage l's head outputs and resumed boxes under (f"stage{l}", key) (shapes as in
@@ -21,8 +21,8 @@ from torch import Tensor, nn
 
 from eon.geometry.box_coder import BoxCoder
 from eon.geometry.group import TWO_PI, group_matrices
-from eon.modules.proposal import ProposalHead
-from eon.modules.resumption import HEAD_KEYS, RESUMED_KEYS, resume
+from eon.stages.proposal import ProposalHead
+from eon.stages.resumption import HEAD_KEYS, RESUMED_KEYS, resume
 from eon.nn.transformer import AbsolutePositions, DecoderLayer, PositionKind, RelativePositions
 
 STAGE_KEYS = HEAD_KEYS + RESUMED_KEYS
@@ -71,6 +71,8 @@ class QueryProposal(TensorDictModuleBase):
 class DecoderTransformer(nn.Module):
     """The decoder's transformer part (the parameters the authors train at the smaller decoder
     learning rate): query/seed projections, L layers and their positional terms."""
+
+    lr_group = "decoder"  # trains at lr * train.decoder_lr_scale (eon.train.trainer.build_optimizer)
 
     def __init__(self, channels: int, num_layers: int, num_heads: int, ffn_channels: int, dropout: float,
                  position: PositionKind, position_hidden: int):

@@ -7,7 +7,7 @@ residual, `BoxCoder`), a size residual per class relative to the class mean size
 scores. `PointResumption` turns these into scene-frame boxes with EON's resumption map
     centre = point + R(g~) offset,   yaw = yaw_inv + angle(g~),   sizes unchanged.
 Offsets are averaged over exactly tied orientations (as the votes are, see
-`eon.modules.suspension`); a tied seed has no single yaw, so it is flagged (``has_frame`` False)
+`eon.stages.suspension`); a tied seed has no single yaw, so it is flagged (``has_frame`` False)
 and never becomes a RoI.
 """
 
@@ -20,7 +20,7 @@ from torch import Tensor, nn
 
 from eon.geometry.box_coder import BoxCoder
 from eon.geometry.group import TWO_PI, group_matrices, wrap_angle
-from eon.modules.voting import rotate_by_matrices
+from eon.geometry.group import rotate_by_matrices
 from eon.nn.mlp import SharedMLP
 
 HEAD_KEYS = ("x_bin_logits", "x_residuals", "y_bin_logits", "y_residuals", "z_offset",

@@ -11,7 +11,7 @@ At the proposal an orientation head scores every branch of the region feature; h
 (uniform weights over exact ties, `orientation_weights`) and the invariant feature is f(h~).
 
 Training: there are no seed heads; the region orientation is supervised by
-`eon.losses.ablations.RegionOrientationLoss`, the symmetry-aware cross-entropy of EON's seed loss applied to regions
+`eon.models.votenet.ablations.losses.RegionOrientationLoss`, the symmetry-aware cross-entropy of EON's seed loss applied to regions
 with the bin of their assigned gt box (positives: region centre within ``near_threshold`` of the
 nearest gt centre, VoteNet's assignment).
 """
@@ -26,9 +26,10 @@ from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
 
 from eon.geometry.group import group_matrices
-from eon.modules.aggregation import check_sampling, group_regions
-from eon.modules.suspension import orientation_weights
-from eon.modules.voting import VoteGenerator, rotate_by_matrices
+from eon.models.votenet.aggregation import check_sampling, group_regions
+from eon.stages.suspension import orientation_weights
+from eon.models.votenet.voting import VoteGenerator
+from eon.geometry.group import rotate_by_matrices
 from eon.nn.group_conv import GroupMixBlock
 from eon.nn.mlp import SharedMLP
 from eon.nn.pointnet2 import rotate_per_branch

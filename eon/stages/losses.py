@@ -27,7 +27,7 @@ from torch import Tensor
 
 from eon.geometry.box_coder import BoxCoder
 from eon.geometry.group import TWO_PI, wrap_angle
-from eon.modules.suspension import seed_labels
+from eon.stages.suspension import seed_labels
 
 
 def assign_regions(
@@ -89,6 +89,15 @@ def heading_size_semantic_terms(box_coder: BoxCoder, head: dict[str, Tensor], ta
     semantic = F.cross_entropy(head["class_logits"].transpose(1, 2), label, reduction="none")
     terms["semantic"] = _masked_mean(semantic, positive)
     return terms
+
+
+def sigmoid_focal_loss(logits: Tensor, target: Tensor, alpha: float = 0.25, gamma: float = 2.0) -> Tensor:
+    """Elementwise focal loss (Lin et al. 2017) of logits against a {0,1} target, same shape."""
+    prob = torch.sigmoid(logits)
+    ce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    p_t = prob * target + (1 - prob) * (1 - target)
+    alpha_t = alpha * target + (1 - alpha) * (1 - target)
+    return alpha_t * (1 - p_t).pow(gamma) * ce
 
 
 class VoteNetLoss(TensorDictModuleBase):

@@ -1,6 +1,6 @@
 """Losses of the ablation detectors: FullEON's region orientation and VoteNet+NOCS's coordinates.
 
-Both use VoteNet's proposal assignment (`eon.losses.detection.assign_regions`) and return a new
+Both use VoteNet's proposal assignment (`eon.stages.losses.assign_regions`) and return a new
 TensorDict (batch size []) with their scalar under ("loss", name), like every loss module here.
 """
 
@@ -15,8 +15,8 @@ from torch import Tensor
 
 from eon.data.labels import equivalent_bins
 from eon.geometry.boxes import points_to_box_frame
-from eon.losses.detection import assign_regions
-from eon.modules.nocs import member_offsets, valid_members
+from eon.stages.losses import assign_regions
+from eon.models.votenet.ablations.nocs import member_offsets, valid_members
 from eon.ops import gather
 
 

@@ -27,28 +27,25 @@ import torch
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import Tensor
 
-from eon.detectors.config import DetectorConfig, LossConfig
+from eon.models.votenet.config import VoteNetConfig, VoteNetLossConfig
 from eon.geometry.box_coder import BoxCoder
-from eon.losses import AuxiliaryLoss, DetectionLoss, SeedLoss, VoteNetLoss
-from eon.modules import (
-    InvariantPooling,
-    PostProcess,
-    Proposal,
-    ProposalHead,
-    Resumption,
-    SeedExtraction,
-    Suspension,
-    VoteAggregation,
-    Voting,
-)
-from eon.losses.ablations import NocsLoss, RegionOrientationLoss
-from eon.modules.full_eon import EquivariantAggregation, EquivariantVoting, RegionSuspension
-from eon.modules.nocs import NocsHead
-from eon.modules.pre_suspension import PreSeedExtraction, PreSuspension, plain_last_layer
+from eon.stages.losses import AuxiliaryLoss, DetectionLoss, SeedLoss, VoteNetLoss
+from eon.stages.suspension import InvariantPooling, Suspension
+from eon.stages.postprocess import PostProcess
+from eon.stages.proposal import Proposal
+from eon.stages.proposal import ProposalHead
+from eon.stages.resumption import Resumption
+from eon.stages.seeds import SeedExtraction
+from eon.models.votenet.aggregation import VoteAggregation
+from eon.models.votenet.voting import Voting
+from eon.models.votenet.ablations.losses import NocsLoss, RegionOrientationLoss
+from eon.models.votenet.ablations.full_eon import EquivariantAggregation, EquivariantVoting, RegionSuspension
+from eon.models.votenet.ablations.nocs import NocsHead
+from eon.models.votenet.ablations.pre_suspension import PreSeedExtraction, PreSuspension, plain_last_layer
 from eon.nn.backbones import KPConvBackbone, PointNet2Backbone
 
 
-def build_backbone(config: DetectorConfig):
+def build_backbone(config: VoteNetConfig):
     n = config.num_rotations
     if config.backbone == "kpconv":
         c = config.kpconv
@@ -63,7 +60,7 @@ def build_backbone(config: DetectorConfig):
     )
 
 
-def build_detector(config: DetectorConfig, mean_sizes: Tensor) -> TensorDictSequential:
+def build_votenet(config: VoteNetConfig, mean_sizes: Tensor) -> TensorDictSequential:
     """The detector graph for ``config``; ``mean_sizes`` [num_classes,3] anchors the size coding."""
     mean_sizes = torch.as_tensor(mean_sizes, dtype=torch.float32)
     if mean_sizes.shape != (config.num_classes, 3):
@@ -112,8 +109,8 @@ def build_detector(config: DetectorConfig, mean_sizes: Tensor) -> TensorDictSequ
     return TensorDictSequential(stages)
 
 
-def build_loss(config: DetectorConfig, loss: LossConfig, detector: TensorDictSequential) -> TensorDictModuleBase:
-    """The training loss of a detector built by `build_detector` (shares its box coder)."""
+def build_votenet_loss(config: VoteNetConfig, loss: VoteNetLossConfig, detector: TensorDictSequential) -> TensorDictModuleBase:
+    """The training loss of a detector built by `build_votenet` (shares its box coder)."""
     box_coder = detector["resumption"].box_coder
     detection = VoteNetLoss(
         box_coder, config.num_rotations, near_threshold=loss.near_threshold, far_threshold=loss.far_threshold,

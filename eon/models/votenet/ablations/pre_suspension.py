@@ -26,7 +26,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from eon.geometry.group import rotate_points_by_element
-from eon.modules.suspension import OrientationHeads, orientation_weights, suspend
+from eon.stages.suspension import OrientationHeads, orientation_weights, suspend
 from eon.nn.backbones import KPConvFeaturePropagation
 from eon.nn.mlp import batch_norm_channels
 from eon.ops import ball_query, gather, knn, three_interpolate

@@ -4,13 +4,13 @@ Stage one, on the seeds: sigmoid focal loss for foreground segmentation (alpha 0
 normalised by the number of foreground seeds; foreground = inside a gt box); on foreground seeds,
 in the seed's frame g~ (the frame the head predicts in): x / y bin cross-entropy + residual
 smooth-L1, z offset, heading bin CE + residual, size residual (class mean anchored) and class
-CE. EON adds the symmetry-aware orientation cross-entropy of `eon.losses.SeedLoss`.
-Stage two, on the RoIs (in training the ones `eon.modules.pointrcnn_roi.RoISampling` drew, with
+CE. EON adds the symmetry-aware orientation cross-entropy of `eon.stages.losses.SeedLoss`.
+Stage two, on the RoIs (in training the ones `eon.models.pointrcnn.roi.RoISampling` drew, with
 its IoU and gt assignment; otherwise every RoI against its best gt of any class): the confidence
 BCE with ``confidence_target`` "binary" (OpenPCDet's PointRCNN, CLS_SCORE_TYPE cls: 1 above IoU
 0.6, 0 below 0.45, RoIs in between ignored) or "iou" (PV-RCNN's IoU-guided target clamp((IoU -
 0.45) / (0.6 - 0.45), 0, 1) on every RoI), over the non-padded RoIs; on
-RoIs with IoU > 0.55 smooth-L1 box residuals (`eon.modules.pointrcnn_refine.encode_residuals`,
+RoIs with IoU > 0.55 smooth-L1 box residuals (`eon.models.pointrcnn.refine.encode_residuals`,
 the yaw target taken modulo pi: a box turned by pi is the same box, as in OpenPCDet) and
 OpenPCDet's corner loss: the decoded box's 8 corners against the gt's or the gt turned by pi's
 (the nearer, per corner), Huber (delta 1), mean over the corners.
@@ -29,28 +29,18 @@ from torch import Tensor
 from eon.data.labels import gather_per_point
 from eon.geometry.box_coder import BoxCoder
 from eon.geometry.boxes import box_corners
-from eon.geometry.group import TWO_PI, group_matrices, wrap_angle
-from eon.losses.detection import SeedLoss, _huber, _masked_mean
-from eon.modules.pointrcnn_points import BinCoder, pick
-from eon.modules.pointrcnn_refine import decode_residuals, encode_residuals
-from eon.modules.pointrcnn_roi import best_gt_iou, safe_gt
-from eon.modules.suspension import seed_labels
-from eon.modules.voting import rotate_by_matrices
+from eon.geometry.group import TWO_PI, group_matrices, rotate_by_matrices, wrap_angle
+from eon.stages.losses import SeedLoss, _huber, _masked_mean, sigmoid_focal_loss
+from eon.models.pointrcnn.points import BinCoder, pick
+from eon.models.pointrcnn.refine import decode_residuals, encode_residuals
+from eon.models.pointrcnn.roi import best_gt_iou, safe_gt
+from eon.stages.suspension import seed_labels
 
 WEIGHT_NAMES = ("segmentation", "orientation", "point_class", "point_box", "rcnn_confidence", "rcnn_box",
                 "rcnn_corner")
 # a box turned by pi about its centre has the corners of the box, reordered: (x, y) -> (-x, -y)
 # (corner order of `eon.geometry.boxes`)
 _TURNED_CORNERS = (2, 3, 0, 1, 6, 7, 4, 5)
-
-
-def sigmoid_focal_loss(logits: Tensor, target: Tensor, alpha: float = 0.25, gamma: float = 2.0) -> Tensor:
-    """Elementwise focal loss (Lin et al. 2017) of logits against a {0,1} target, same shape."""
-    prob = torch.sigmoid(logits)
-    ce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
-    p_t = prob * target + (1 - prob) * (1 - target)
-    alpha_t = alpha * target + (1 - alpha) * (1 - target)
-    return alpha_t * (1 - p_t).pow(gamma) * ce
 
 
 def corner_loss(boxes: Tensor, targets: Tensor) -> Tensor:

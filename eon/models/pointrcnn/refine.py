@@ -88,7 +88,7 @@ class Refinement(TensorDictModuleBase):
     Writes (roi, features) [B,R,C'], (proposal, confidence_logits) [B,R], (proposal,
     box_residuals) [B,R,7] (RoI frame), (proposal, boxes) [B,R,7] scene frame, (proposal,
     objectness) [B,R] (sigmoid confidence, 0 for padded RoIs) and (proposal, class_probs)
-    [B,R,C] (stage one's, at the RoI's seed) for `eon.modules.PostProcess`.
+    [B,R,C] (stage one's, at the RoI's seed) for `eon.stages.postprocess.PostProcess`.
     """
 
     def __init__(self, net: RefinementNet, hidden: Sequence[int] = (256, 256)):

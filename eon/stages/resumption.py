@@ -14,7 +14,7 @@ from torch import Tensor
 
 from eon.geometry.box_coder import BoxCoder
 from eon.geometry.group import TWO_PI, group_matrices, wrap_angle
-from eon.modules.voting import rotate_by_matrices
+from eon.geometry.group import rotate_by_matrices
 
 
 class Resumption(TensorDictModuleBase):

@@ -16,7 +16,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
-from eon.modules.aggregation import region_orientation_mode
+from eon.stages.orientation import region_orientation_mode
 from eon.nn.mlp import SharedMLP
 from eon.ops import gather
 

@@ -30,9 +30,9 @@ from torch import Tensor
 
 from eon.geometry.box_coder import BoxCoder
 from eon.geometry.group import TWO_PI, group_matrices, rotate_points_yaw
-from eon.losses.detection import HEAD_TERMS_KEYS, _masked_mean, heading_size_semantic_terms
-from eon.losses.pointrcnn import sigmoid_focal_loss
-from eon.modules.group_free import stage_keys
+from eon.stages.losses import HEAD_TERMS_KEYS, _masked_mean, heading_size_semantic_terms
+from eon.stages.losses import sigmoid_focal_loss
+from eon.models.group_free.decoder import stage_keys
 from eon.nn.transformer import in_frame
 from eon.ops import gather
 
