@@ -381,7 +381,7 @@ def main(argv=None) -> int:
 HEADER = """# Results: the paper's claims on the procedural benchmark
 
 Produced by `{command}` (see `bench/study.py`). Every number below is measured by that command on
-this repository's procedural rooms (`eon.data.procedural`): 240 training rooms, 40 validation rooms
+this repository's procedural rooms (`eon.data.synthetic.indoor`): 240 training rooms, 40 validation rooms
 and 40 rooms of the "unusual" split (objects at orientations unusual for the layout, the paper's
 "chairs facing the wall"), rooms axis-aligned up to a uniform 5-degree jitter as ScanNet scans are
 (`data.procedural.room_orientation: aligned`), 4096 points per room, 256 proposals, the CPU-sized KPConv backbone of

@@ -27,7 +27,7 @@ def run_one(args) -> None:
 
     from eon.data.classes import PROCEDURAL_MEAN_SIZES
     from eon.data.collate import collate_scenes
-    from eon.data.procedural import ProceduralIndoor
+    from eon.data.synthetic.indoor import ProceduralIndoor
     from eon.data.transforms import Compose, HeightFeature, ResamplePoints
     from eon.models.votenet.config import VoteNetConfig, VoteNetLossConfig
     from eon.models.votenet.graph import build_votenet, build_votenet_loss

@@ -149,7 +149,7 @@ def cmd_eval(args) -> int:
 
 def eval_folders(args) -> int:
     """`eon eval --predictions DIR --labels DIR`: score label files, no model involved."""
-    from eon.data.custom import evaluate_label_folders
+    from eon.eval.folders import evaluate_label_folders
     from eon.eval.indoor import format_table
     from eon.pipeline import write_json
 
@@ -215,7 +215,7 @@ def cmd_demo(args) -> int:
 
 
 def cmd_prepare(args) -> int:
-    from eon.data.prepare import prepare_scannet
+    from eon.data.readers.prepare import prepare_scannet
 
     report = prepare_scannet(args.scans, args.scan2cad, args.out, splits_dir=args.splits)
     print(report)
@@ -223,7 +223,7 @@ def cmd_prepare(args) -> int:
 
 
 def cmd_prepare_custom(args) -> int:
-    from eon.data.custom import prepare_custom
+    from eon.data.readers.custom import prepare_custom
 
     report = prepare_custom(args.points, args.labels, args.out, classes_file=args.classes, splits_dir=args.splits,
                             up_axis=args.up_axis, units=args.units, bin_features=args.features)
@@ -232,7 +232,7 @@ def cmd_prepare_custom(args) -> int:
 
 
 def cmd_example_data(args) -> int:
-    from eon.data.custom import write_example_dataset
+    from eon.data.readers.custom import write_example_dataset
 
     out = write_example_dataset(args.out, args.scenes, up_axis=args.up_axis, units=args.units, formats=args.format)
     print(f"wrote {args.scenes} procedural rooms in the custom layout to {out} "
@@ -241,7 +241,7 @@ def cmd_example_data(args) -> int:
 
 
 def cmd_show(args) -> int:
-    from eon.data.show import show
+    from eon.show import show
 
     path = show(args.dataset, index=args.index, out_rrd=args.out)
     print(f"wrote {path}")

@@ -29,7 +29,7 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 @dataclass
 class ProceduralDataConfig:
-    """Arguments of `eon.data.procedural.ProceduralIndoor` (besides split and transform)."""
+    """Arguments of `eon.data.synthetic.indoor.ProceduralIndoor` (besides split and transform)."""
 
     num_train_scenes: int = 2000
     num_val_scenes: int = 200
@@ -54,7 +54,7 @@ class ProceduralDataConfig:
 
 @dataclass
 class StreetDataConfig:
-    """Arguments of `eon.data.procedural_street.ProceduralStreet` (besides split and transform)."""
+    """Arguments of `eon.data.synthetic.street.ProceduralStreet` (besides split and transform)."""
 
     num_train_scenes: int = 2000
     num_val_scenes: int = 200
@@ -70,7 +70,7 @@ class StreetDataConfig:
 
 @dataclass
 class CustomDataConfig:
-    """Your own data: what `eon prepare custom` wrote to ``<data.root>/dataset.json`` (eon.data.custom).
+    """Your own data: what `eon prepare custom` wrote to ``<data.root>/dataset.json`` (eon.data.readers.custom).
 
     Left empty (``classes: []``, as in the shipped custom_* configs), it is read from that file
     when the experiment is loaded, and ``model.num_classes`` is set to the number of classes; the
@@ -189,7 +189,7 @@ def _resolve_custom(config: ExperimentConfig) -> None:
     """Fill ``data.custom`` from ``<data.root>/dataset.json`` (when empty and the file exists)
     and set ``model.num_classes`` to its number of classes; options the config sets must agree
     with how the folder was prepared."""
-    from eon.data.custom import INFO_FILE, read_dataset_info
+    from eon.data.readers.custom import INFO_FILE, read_dataset_info
 
     custom = config.data.custom
     if custom.classes:

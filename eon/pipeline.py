@@ -13,7 +13,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from eon.data.collate import collate_scenes
-from eon.data.kitti import IMAGE_SHAPE, image_boxes, lidar_to_camera_boxes, observation_angle
+from eon.data.readers.kitti import IMAGE_SHAPE, image_boxes, lidar_to_camera_boxes, observation_angle
 from eon.eval.indoor import IndoorEvaluator, format_table
 from eon.eval.kitti import KittiEvaluator, format_kitti_table, gt_frame_from_annotations
 from eon.data.datasets import OUTDOOR_DATASETS

@@ -9,7 +9,7 @@ and the detections scoring at least ``score_threshold`` are written as JSON::
      "boxes": [{"center": [x, y, z], "size": [dx, dy, dz], "yaw": a, "label": name, "score": s}, ...]}
 
 sorted by descending score. Boxes are in the frame of the input file, which the detector takes to
-be the scene frame (z up, metres; DESIGN.md). A model trained on your own data (`eon.data.custom`)
+be the scene frame (z up, metres; DESIGN.md). A model trained on your own data (`eon.data.readers.custom`)
 knows its files' up axis and units: it converts the cloud into the scene frame and writes boxes
 back in the file's frame (``"frame": "input file (y up, mm)"``, say); ``labels=`` also writes them
 in the custom label format (``CLASS CX CY CZ DX DY DZ YAW SCORE`` per line), which `eon eval
@@ -34,7 +34,7 @@ import torch
 
 from eon.config import apply_overrides
 from eon.data.collate import collate_scenes
-from eon.data.custom import (
+from eon.data.readers.custom import (
     PREDICTIONS_HEADER,
     boxes_from_scene,
     points_from_scene,
@@ -42,8 +42,8 @@ from eon.data.custom import (
     scale_problem,
     write_labels,
 )
-from eon.data.kitti import fov_mask, read_calib
-from eon.data.pointcloud_io import read_point_cloud, write_box_wireframes_ply
+from eon.data.readers.kitti import fov_mask, read_calib
+from eon.data.io.pointcloud import read_point_cloud, write_box_wireframes_ply
 from eon.data.schema import make_scene
 from eon.data.datasets import OUTDOOR_DATASETS
 from eon.experiment import (
@@ -135,7 +135,7 @@ def predict_file(checkpoint, input, out=None, config=None, rrd=None, ply=None, o
 
     ``rrd``: also write a rerun recording of the cloud and the boxes; ``ply``: also write the box
     wireframes; ``labels``: a folder to write ``<input stem>.txt`` into, in the label format of
-    `eon.data.custom` (with a SCORE column; it can be edited and used as labels). ``num_features``:
+    `eon.data.readers.custom` (with a SCORE column; it can be edited and used as labels). ``num_features``:
     the F of a ``.bin`` file (rows of 3 + F float32); default 3 (RGB) for a colour model, 1
     (intensity) for an outdoor model, ``data.custom.bin_features`` for a custom-data model, else 0.
     A model trained on your own data (``data.dataset: custom``) reads the cloud in its files' up
@@ -158,8 +158,8 @@ def predict_folder(checkpoint, folder, out=None, config=None, rrd=None, ply=None
     cannot be read is reported and the others go on. Returns ({scene: JSON document},
     {file: reason it failed}); progress goes to stderr.
     """
-    from eon.data.custom import list_clouds
-    from eon.data.prepare import progress_line
+    from eon.data.readers.custom import list_clouds
+    from eon.data.readers.prepare import progress_line
 
     clouds, problems = list_clouds(folder, other_files=False)
     if problems:

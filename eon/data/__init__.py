@@ -1,7 +1,11 @@
-"""Datasets, the scene schema, per-point labels, transforms and collate.
+"""Scenes and datasets.
 
-The embedded default dataset is `ProceduralIndoor` (eon.data.procedural); real-dataset readers
-live in their own modules and build scenes with `make_scene`.
+    schema.py, classes.py, labels.py   the scene TensorDict, class tables, per-point labels
+    transforms.py, collate.py          per-scene transforms and batching
+    datasets.py                        the DATASETS table: every `data.dataset` a config can name
+    synthetic/                         procedural rooms (the embedded default) and streets
+    readers/                           ScanNetV2 + Scan2CAD, ScanNet-18, SUN RGB-D, KITTI, your own data
+    io/                                point-cloud files, safe pickles
 """
 
 from eon.data.classes import (
@@ -15,7 +19,7 @@ from eon.data.classes import (
 )
 from eon.data.labels import equivalent_bins, foreground_mask, gather_per_point, point_labels, scene_point_labels
 from eon.data.collate import collate_scenes
-from eon.data.procedural import ProceduralIndoor
+from eon.data.synthetic.indoor import ProceduralIndoor
 from eon.data.schema import make_scene, validate_scene
 from eon.data.transforms import (
     Compose,

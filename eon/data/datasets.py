@@ -32,7 +32,7 @@ def custom_data(data):
     """``data.custom`` filled in (`eon.experiment.CustomDataConfig`); ValueError when ``data.root``
     is not prepared."""
     if not data.custom.classes:
-        from eon.data.custom import read_dataset_info
+        from eon.data.readers.custom import read_dataset_info
 
         read_dataset_info(data.root)  # raises: no dataset.json there
         raise ValueError(f"{data.root} was prepared after this config was loaded; load the config again")
@@ -44,7 +44,7 @@ def custom_data(data):
 
 
 def _procedural(data, split):
-    from eon.data.procedural import ProceduralIndoor, RoomFileCache
+    from eon.data.synthetic.indoor import ProceduralIndoor, RoomFileCache
 
     p = data.procedural
     num = p.num_train_scenes if split == "train" else p.num_val_scenes
@@ -58,7 +58,7 @@ def _procedural(data, split):
 
 
 def _procedural_street(data, split):
-    from eon.data.procedural_street import ProceduralStreet
+    from eon.data.synthetic.street import ProceduralStreet
 
     p = data.street
     num = p.num_train_scenes if split == "train" else p.num_val_scenes
@@ -66,7 +66,7 @@ def _procedural_street(data, split):
 
 
 def _kitti(data, split):
-    from eon.data.kitti import KittiDataset
+    from eon.data.readers.kitti import KittiDataset
 
     frames_file = Path(data.root) / "ImageSets" / f"{split}.txt"
     frames = frames_file.read_text().split() if frames_file.is_file() else None
@@ -74,13 +74,13 @@ def _kitti(data, split):
 
 
 def _scan2cad(data, split):
-    from eon.data.scan2cad import ScanNetScan2CAD
+    from eon.data.readers.scan2cad import ScanNetScan2CAD
 
     return ScanNetScan2CAD(data.root, split)
 
 
 def _custom(data, split):
-    from eon.data.custom import CustomDataset
+    from eon.data.readers.custom import CustomDataset
 
     scenes = CustomDataset(data.root, split, num_features=3 if data.use_color else None)
     if scenes.classes != custom_data(data).classes:
@@ -90,13 +90,13 @@ def _custom(data, split):
 
 
 def _sunrgbd(data, split):
-    from eon.data.sunrgbd import SunRGBDVoteNet
+    from eon.data.readers.sunrgbd import SunRGBDVoteNet
 
     return SunRGBDVoteNet(Path(data.root) / split)
 
 
 def _scannet18(data, split):
-    from eon.data.scannet import ScanNetMMDet3D
+    from eon.data.readers.scannet import ScanNetMMDet3D
 
     return ScanNetMMDet3D(data.root)
 
@@ -108,19 +108,19 @@ def _scan2cad_classes(data):
 
 
 def _kitti_classes(data):
-    from eon.data.kitti import KITTI_CLASSES
+    from eon.data.readers.kitti import KITTI_CLASSES
 
     return KITTI_CLASSES
 
 
 def _sunrgbd_classes(data):
-    from eon.data.sunrgbd import SUNRGBD_CLASSES
+    from eon.data.readers.sunrgbd import SUNRGBD_CLASSES
 
     return SUNRGBD_CLASSES
 
 
 def _scannet18_classes(data):
-    from eon.data.scannet import SCANNET18_CLASSES
+    from eon.data.readers.scannet import SCANNET18_CLASSES
 
     return SCANNET18_CLASSES
 
@@ -136,8 +136,8 @@ def _kitti_sizes(data):  # OpenPCDet's KITTI anchors: Car, Pedestrian, Cyclist (
 
 
 def _scan2cad_sizes(data):
-    from eon.data.prepare import default_splits_dir
-    from eon.data.scan2cad import scan2cad_mean_sizes
+    from eon.data.readers.prepare import default_splits_dir
+    from eon.data.readers.scan2cad import scan2cad_mean_sizes
 
     return torch.as_tensor(scan2cad_mean_sizes(default_splits_dir() / "scan2cad" / "mean_size.npy"), dtype=torch.float32)
 
@@ -152,7 +152,7 @@ def _custom_sizes(data):
 
 def _recognise_custom(path: Path):
     if path.is_dir() and (path / "dataset.json").is_file():
-        from eon.data.custom import CustomDataset
+        from eon.data.readers.custom import CustomDataset
 
         return CustomDataset(path)
     return None
@@ -160,14 +160,14 @@ def _recognise_custom(path: Path):
 
 def _recognise_scan2cad(path: Path):
     if path.is_dir() and any(path.glob("scene*.npz")):
-        from eon.data.scan2cad import ScanNetScan2CAD
+        from eon.data.readers.scan2cad import ScanNetScan2CAD
 
         return ScanNetScan2CAD(path)
     return None
 
 
 def _recognise_kitti(path: Path):
-    from eon.data.kitti import KittiDataset
+    from eon.data.readers.kitti import KittiDataset
 
     if path.is_dir() and (path / "velodyne").is_dir():
         return KittiDataset(path.parent, path.name)
@@ -178,7 +178,7 @@ def _recognise_kitti(path: Path):
 
 def _recognise_sunrgbd(path: Path):
     if path.is_dir() and any(path.glob("*_pc.npz")):
-        from eon.data.sunrgbd import SunRGBDVoteNet
+        from eon.data.readers.sunrgbd import SunRGBDVoteNet
 
         return SunRGBDVoteNet(path)
     return _mmdet3d_pickle(path, "SUNRGBD")
@@ -197,17 +197,17 @@ def _mmdet3d_pickle(path: Path, dataset_name: str):
         path = pickles[0]
     if path.suffix != ".pkl":
         return None
-    from eon.data.safe_pickle import load_pickle
+    from eon.data.io.safe_pickle import load_pickle
 
     infos = load_pickle(path)
     name = str(infos.get("metainfo", {}).get("DATASET", "")).upper() if isinstance(infos, dict) else ""
     if name != dataset_name:
         return None
     if name == "SCANNET":
-        from eon.data.scannet import ScanNetMMDet3D
+        from eon.data.readers.scannet import ScanNetMMDet3D
 
         return ScanNetMMDet3D(path)
-    from eon.data.sunrgbd import SunRGBDMMDet3D
+    from eon.data.readers.sunrgbd import SunRGBDMMDet3D
 
     return SunRGBDMMDet3D(path)
 

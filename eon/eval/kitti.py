@@ -2,7 +2,7 @@
 
 Follows the official devkit (``evaluate_object.cpp``; same rules as its widely used Python port):
 
-- Difficulties easy/moderate/hard (`eon.data.kitti.difficulty_levels`, the one rule the dataset
+- Difficulties easy/moderate/hard (`eon.data.readers.kitti.difficulty_levels`, the one rule the dataset
   shares): ground truth with 2D height <= 40/25/25 px, occlusion > 0/1/2 or truncation >
   0.15/0.3/0.5 is ignored (neither TP nor FN). Detections with 2D height < the minimum are
   ignored (a match to them is neither TP nor FP).
@@ -46,8 +46,8 @@ from typing import Mapping, Sequence
 import numpy as np
 import torch
 
-from eon.data.kitti import DIFFICULTY_NAMES as DIFFICULTIES
-from eon.data.kitti import MIN_HEIGHT, difficulty_levels
+from eon.data.readers.kitti import DIFFICULTY_NAMES as DIFFICULTIES
+from eon.data.readers.kitti import MIN_HEIGHT, difficulty_levels
 from eon.geometry.boxes import validate_boxes
 
 KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist")
@@ -325,7 +325,7 @@ def format_kitti_table(
 
 
 def gt_frame_from_annotations(annotations) -> dict:
-    """The ground-truth dict of one frame from `eon.data.kitti.KittiDataset.frame_annotations`."""
+    """The ground-truth dict of one frame from `eon.data.readers.kitti.KittiDataset.frame_annotations`."""
     objects = annotations.objects
     return {
         "name": list(objects.types),

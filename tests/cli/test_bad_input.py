@@ -168,8 +168,8 @@ def test_messages_name_the_flags_not_internal_arguments(tmp_path):
 
 
 def test_files_that_are_not_numpy_files_are_named(tmp_path):
-    from eon.data.pointcloud_io import read_point_cloud
-    from eon.data.scan2cad import read_cache
+    from eon.data.io.pointcloud import read_point_cloud
+    from eon.data.readers.scan2cad import read_cache
 
     text = tmp_path / "cloud.npy"
     text.write_text("x y z\n1 2 3\n")

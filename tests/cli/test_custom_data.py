@@ -15,7 +15,7 @@ import torch
 from detectors.tiny import TINY_OVERRIDES
 from eon.cli import main
 from eon.data.classes import SCAN2CAD_CLASSES
-from eon.data.custom import (
+from eon.data.readers.custom import (
     CustomDataset,
     boxes_to_scene,
     points_to_scene,
@@ -23,8 +23,8 @@ from eon.data.custom import (
     write_example_dataset,
     write_labels,
 )
-from eon.data.pointcloud_io import read_point_cloud
-from eon.data.procedural import ProceduralIndoor
+from eon.data.io.pointcloud import read_point_cloud
+from eon.data.synthetic.indoor import ProceduralIndoor
 from eon.eval.indoor import IndoorEvaluator
 from eon.predict import load_predictor, predict
 

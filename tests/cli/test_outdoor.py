@@ -10,8 +10,8 @@ import torch
 from torch import nn
 
 from eon.cli import main
-from eon.data.kitti import KITTI_CLASSES, camera_to_lidar_boxes, read_calib, read_label
-from eon.data.procedural_street import ProceduralStreet
+from eon.data.readers.kitti import KITTI_CLASSES, camera_to_lidar_boxes, read_calib, read_label
+from eon.data.synthetic.street import ProceduralStreet
 from eon.data.transforms import RandomFlip
 from eon.eval.kitti import gt_frame_from_annotations, kitti_eval
 from eon.experiment import load_experiment, scene_transform

@@ -12,8 +12,8 @@ from rerun.chunk import RrdReader
 from detectors.tiny import TINY_OVERRIDES
 from eon.cli import main
 from eon.data.classes import SCAN2CAD_CLASSES
-from eon.data.pointcloud_io import _import_open3d
-from eon.data.procedural import ProceduralIndoor
+from eon.data.io.pointcloud import _import_open3d
+from eon.data.synthetic.indoor import ProceduralIndoor
 from eon.experiment import experiment_from_dict, load_experiment
 from eon.pipeline import load_detector, train
 from eon.predict import predict, predict_file

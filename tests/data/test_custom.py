@@ -1,4 +1,4 @@
-"""Your own data (eon.data.custom): the label and classes formats, frames and units, and
+"""Your own data (eon.data.readers.custom): the label and classes formats, frames and units, and
 `prepare_custom`'s checks, restarts and summary, on small hand-made clouds."""
 
 import json
@@ -11,11 +11,11 @@ import torch
 
 from eon.cli import main
 from eon.data.classes import SYMMETRY_FOUR_FOLD, SYMMETRY_INFINITE, SYMMETRY_NONE, SYMMETRY_TWO_FOLD
-from eon.data.custom import (
+from eon.eval.folders import evaluate_label_folders
+from eon.data.readers.custom import (
     CustomDataset,
     boxes_from_scene,
     boxes_to_scene,
-    evaluate_label_folders,
     parse_labels,
     points_from_scene,
     points_to_scene,
@@ -25,7 +25,7 @@ from eon.data.custom import (
     write_cloud,
     write_labels,
 )
-from eon.data.pointcloud_io import read_point_cloud
+from eon.data.io.pointcloud import read_point_cloud
 from eon.geometry.boxes import points_in_boxes
 
 CLASSES = ("chair", "table", "lamp")

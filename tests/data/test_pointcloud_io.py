@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from dashboards.scene import class_colors
-from eon.data.pointcloud_io import _import_open3d, read_point_cloud, write_box_wireframes_ply
+from eon.data.io.pointcloud import _import_open3d, read_point_cloud, write_box_wireframes_ply
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -148,7 +148,7 @@ def test_wireframes_reject_bad_boxes_and_labels(tmp_path):
 
 def test_importing_the_reader_stays_light():
     code = (
-        "import sys, eon.data.pointcloud_io, eon.predict\n"
+        "import sys, eon.data.io.pointcloud, eon.predict\n"
         "heavy = [m for m in ('rerun', 'open3d', 'zenoh') if m in sys.modules]\n"
         "assert not heavy, heavy"
     )

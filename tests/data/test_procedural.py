@@ -192,7 +192,7 @@ def test_room_orientation_turns_the_same_room_by_a_jitter_or_any_yaw():
 
 
 def test_room_file_cache_gives_the_generated_rooms_and_is_keyed_by_the_settings(tmp_path):
-    from eon.data.procedural import RoomFileCache
+    from eon.data.synthetic.indoor import RoomFileCache
 
     rooms = ProceduralIndoor("val", 3, seed=4)
     first = RoomFileCache(rooms, tmp_path)

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from eon.data.kitti import KITTI_CLASSES, camera_to_lidar_boxes, difficulty, image_boxes
-from eon.data.procedural_street import (
+from eon.data.readers.kitti import KITTI_CLASSES, camera_to_lidar_boxes, difficulty, image_boxes
+from eon.data.synthetic.street import (
     CALIB,
     CAR,
     CYCLIST,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from eon.data.kitti import (
+from eon.data.readers.kitti import (
     KITTI_CLASSES,
     KittiDataset,
     camera_to_lidar_boxes,

@@ -11,15 +11,15 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from eon.data.classes import SCAN2CAD_CLASSES, SYMMETRY_INFINITE, SYMMETRY_NONE, SYMMETRY_TWO_FOLD
-from eon.data.prepare import default_splits_dir, prepare_scannet
-from eon.data.scan2cad import (
+from eon.data.readers.prepare import default_splits_dir, prepare_scannet
+from eon.data.readers.scan2cad import (
     ShapeNetClassMap,
     ScanNetScan2CAD,
     load_scan2cad_annotations,
     scan2cad_boxes,
     scan2cad_mean_sizes,
 )
-from eon.data.scannet import read_ply_vertices
+from eon.data.readers.scannet import read_ply_vertices
 from eon.geometry.boxes import points_in_boxes, points_to_box_frame
 
 SPLITS = default_splits_dir()

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from eon.data.safe_pickle import load_pickle
-from eon.data.scannet import SCANNET18_CLASSES, ScanNetMMDet3D, read_axis_alignment, read_points_bin
+from eon.data.io.safe_pickle import load_pickle
+from eon.data.readers.scannet import SCANNET18_CLASSES, ScanNetMMDet3D, read_axis_alignment, read_points_bin
 from eon.geometry.boxes import points_in_boxes
 
 

@@ -10,10 +10,10 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 from dashboards.scene import class_colors, log_scene
-from eon.data.kitti import KittiDataset
-from eon.data.scannet import ScanNetMMDet3D
-from eon.data.show import open_dataset, show
-from eon.data.sunrgbd import SunRGBDMMDet3D
+from eon.data.readers.kitti import KittiDataset
+from eon.data.readers.scannet import ScanNetMMDet3D
+from eon.show import open_dataset, show
+from eon.data.readers.sunrgbd import SunRGBDMMDet3D
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -79,8 +79,8 @@ def test_unrecognised_dataset_is_a_clear_error(tmp_path):
 
 def test_import_eon_and_the_readers_stay_light():
     code = (
-        "import sys, eon, eon.data, eon.data.scannet, eon.data.scan2cad, eon.data.sunrgbd, eon.data.kitti, "
-        "eon.data.prepare, eon.data.show\n"
+        "import sys, eon, eon.data, eon.data.readers.scannet, eon.data.readers.scan2cad, eon.data.readers.sunrgbd, eon.data.readers.kitti, "
+        "eon.data.readers.prepare, eon.show\n"
         "heavy = [m for m in ('rerun', 'open3d', 'zenoh') if m in sys.modules]\n"
         "assert not heavy, heavy"
     )

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from eon.data.safe_pickle import UnsafePickleError, load_pickle
-from eon.data.scannet import read_points_bin
-from eon.data.sunrgbd import SUNRGBD_CLASSES, SunRGBDMMDet3D, SunRGBDVoteNet, boxes_to_votenet, votenet_to_boxes
+from eon.data.io.safe_pickle import UnsafePickleError, load_pickle
+from eon.data.readers.scannet import read_points_bin
+from eon.data.readers.sunrgbd import SUNRGBD_CLASSES, SunRGBDMMDet3D, SunRGBDVoteNet, boxes_to_votenet, votenet_to_boxes
 from eon.geometry.boxes import box_corners, points_in_boxes
 
 

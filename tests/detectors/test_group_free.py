@@ -9,7 +9,7 @@ import torch
 
 from eon.data.classes import PROCEDURAL_MEAN_SIZES
 from eon.data.collate import collate_scenes
-from eon.data.procedural import ProceduralIndoor
+from eon.data.synthetic.indoor import ProceduralIndoor
 from eon.data.transforms import Compose, HeightFeature, ResamplePoints
 from eon.models.group_free.config import GroupFreeConfig, GroupFreeLossConfig
 from eon.models.group_free.graph import build_group_free, build_group_free_loss

@@ -7,7 +7,7 @@ import torch
 
 from eon.data.collate import collate_scenes
 from eon.data.labels import gather_per_point
-from eon.data.scannet import instance_from_boxes
+from eon.data.readers.scannet import instance_from_boxes
 from eon.data.schema import make_scene
 from eon.models.backbones import PointNet2BackboneConfig
 from eon.models.pointrcnn.config import PointRCNNConfig, PointRCNNLossConfig, RefinementConfig, RoISamplingConfig
@@ -238,7 +238,7 @@ def test_config_and_build_errors():
 
 
 def test_eon_pointrcnn_is_equivariant_on_procedural_streets():
-    from eon.data.procedural_street import ProceduralStreet
+    from eon.data.synthetic.street import ProceduralStreet
     from eon.data.transforms import ResamplePoints
 
     streets = ProceduralStreet("val", 2, seed=5, transform=ResamplePoints(2048, seed=0))

@@ -219,7 +219,7 @@ def test_overlaps_are_computed_in_the_camera_frame_with_a_tilted_calibration():
     """A detection that reaches the pipeline as a lidar box (as every model's does) is scored on its
     camera box, as the devkit scores the label_2 file we write. Under a calibration tilted by
     0.05 rad the same pair of boxes has camera-frame 3D IoU above 0.7 and lidar-frame IoU below."""
-    from eon.data.kitti import KittiCalib, camera_to_lidar_boxes
+    from eon.data.readers.kitti import KittiCalib, camera_to_lidar_boxes
     from eon.geometry.iou import box_iou_3d
     from eon.pipeline import kitti_detection_frame
 
@@ -243,9 +243,9 @@ def test_overlaps_are_computed_in_the_camera_frame_with_a_tilted_calibration():
 
 
 def test_dataset_difficulty_and_evaluator_share_one_rule():
-    """`eon.data.kitti.difficulty` and the evaluator agree at the boundaries (40/25 px, occlusion,
+    """`eon.data.readers.kitti.difficulty` and the evaluator agree at the boundaries (40/25 px, occlusion,
     truncation): a gt is valid at difficulty d exactly when 0 <= level <= d."""
-    from eon.data.kitti import KittiObjects, difficulty
+    from eon.data.readers.kitti import KittiObjects, difficulty
 
     heights = [25.0, 25.01, 40.0, 40.01, 60.0, 60.0, 60.0, 60.0]
     occluded = [0, 0, 0, 0, 1, 2, 0, 0]
@@ -294,7 +294,7 @@ REAL = Path(os.environ.get("EON_REAL_DATA", Path(__file__).resolve().parents[2] 
 
 @pytest.mark.skipif(not (REAL / "training" / "label_2" / "000134.txt").exists(), reason="real KITTI sample not found (set EON_REAL_DATA)")
 def test_write_label_2_round_trip_on_real_frame(tmp_path):
-    from eon.data.kitti import KittiDataset, read_label
+    from eon.data.readers.kitti import KittiDataset, read_label
 
     data = KittiDataset(REAL)
     index = data.frames.index("000134")
@@ -309,7 +309,7 @@ def test_write_label_2_round_trip_on_real_frame(tmp_path):
     np.testing.assert_allclose(back.dims_hwl, original.dims_hwl[care], atol=1e-3)
     np.testing.assert_allclose(np.cos(back.rotation_y - original.rotation_y[care]), 1.0, atol=1e-6)
     # perfect detections on few objects: n valid gt -> n thresholds, AP11 = #{0,4,8,..} < n / 11, AP40 = (n-1)/40
-    from eon.data.kitti import difficulty
+    from eon.data.readers.kitti import difficulty
 
     levels = difficulty(read_label(REAL / "training" / "label_2" / "000134.txt"))
     r = kitti_eval([gt], [det])

@@ -30,7 +30,7 @@ from eon.data.classes import (
     SYMMETRY_NONE,
     SYMMETRY_TWO_FOLD,
 )
-from eon.data.pointcloud_io import load_numpy
+from eon.data.io.pointcloud import load_numpy
 from eon.data.schema import make_scene
 
 SYMMETRY_CODES = {
@@ -211,7 +211,7 @@ def scan2cad_mean_sizes(mean_size_file) -> torch.Tensor:
     return torch.from_numpy(rows[:, [1, 0, 2]].astype(np.float32))
 
 
-# Keys of a prepared scene cache file (``<scene>.npz``, written by eon.data.prepare).
+# Keys of a prepared scene cache file (``<scene>.npz``, written by eon.data.readers.prepare).
 CACHE_KEYS = ("points", "colors", "instance", "boxes", "labels", "symmetry")
 
 
@@ -243,7 +243,7 @@ def prepared_scenes(cache_dir: Path, split: str | None, pattern: str = "*.npz") 
 
 
 class ScanNetScan2CAD(Dataset):
-    """Scenes prepared by `eon.data.prepare.prepare_scannet` (ScanNetV2 meshes + Scan2CAD boxes).
+    """Scenes prepared by `eon.data.readers.prepare.prepare_scannet` (ScanNetV2 meshes + Scan2CAD boxes).
 
     ``split``: "train", "val", "test" (the ``<split>.txt`` list written by prepare), or None for
     every prepared scene. Item: a scene (eon.data.schema), ``point_features`` = RGB in [0,1]

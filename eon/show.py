@@ -23,7 +23,7 @@ def open_dataset(dataset_dir_or_file):
     """The dataset at ``dataset_dir_or_file`` (see the module table; each dataset's ``recognise`` in
     `eon.data.datasets.DATASETS`); it has a ``classes`` tuple."""
     from eon.data.datasets import DATASETS
-    from eon.data.procedural import ProceduralIndoor
+    from eon.data.synthetic.indoor import ProceduralIndoor
 
     if str(dataset_dir_or_file) == "procedural":
         dataset = ProceduralIndoor("val", num_scenes=100)

@@ -23,7 +23,7 @@ Per object, KITTI difficulty attributes are computed as the devkit would read th
 file: the 2D box from projecting the 3D box with a fixed KITTI-like camera (`CALIB`,
 `IMAGE_SHAPE`), truncation = fraction of the box outside the image, occlusion level from the
 fraction of the rays reaching the object that something else (or the ground) blocks first. They
-are served by `ProceduralStreet.frame_annotations` as an `eon.data.kitti.KittiFrame`, so the KITTI
+are served by `ProceduralStreet.frame_annotations` as an `eon.data.readers.kitti.KittiFrame`, so the KITTI
 evaluator runs on procedural streets unchanged.
 """
 
@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from eon.data.kitti import (
+from eon.data.readers.kitti import (
     IMAGE_SHAPE,
     KITTI_CLASSES,
     KittiCalib,
@@ -48,7 +48,7 @@ from eon.data.kitti import (
     lidar_to_camera_boxes,
     observation_angle,
 )
-from eon.data.procedural import _footprint, _inside_any, _Room
+from eon.data.synthetic.indoor import _footprint, _inside_any, _Room
 from eon.data.schema import make_scene
 
 SPLITS = ("train", "val")
@@ -742,7 +742,7 @@ class ProceduralStreet(Dataset):
 
     def frame_annotations(self, index: int, calib: KittiCalib | None = None) -> KittiFrame:
         """KITTI-style annotations of scene ``index`` (types, 2D boxes, truncation, occlusion,
-        camera boxes, difficulty) in the structure of `eon.data.kitti.KittiDataset`'s; its
+        camera boxes, difficulty) in the structure of `eon.data.readers.kitti.KittiDataset`'s; its
         ``lidar_boxes`` are the scene's gt boxes, in order. ``calib`` is accepted for
         interface compatibility; every scene uses `CALIB`."""
         self._check_index(index)

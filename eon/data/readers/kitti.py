@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from eon.data.scannet import instance_from_boxes, read_points_bin
+from eon.data.readers.scannet import instance_from_boxes, read_points_bin
 from eon.data.schema import make_scene
 
 KITTI_CLASSES: tuple[str, ...] = ("Car", "Pedestrian", "Cyclist")

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from eon.data.scan2cad import ShapeNetClassMap, load_scan2cad_annotations, scan2cad_boxes
-from eon.data.scannet import instance_from_boxes, read_axis_alignment, read_ply_vertices, transform_points
+from eon.data.readers.scan2cad import ShapeNetClassMap, load_scan2cad_annotations, scan2cad_boxes
+from eon.data.readers.scannet import instance_from_boxes, read_axis_alignment, read_ply_vertices, transform_points
 
 SPLITS = ("train", "val", "test")
 
@@ -47,7 +47,7 @@ def default_splits_dir() -> Path:
     """Dataset metadata folder: ``$EON_SPLITS``, else ``<repo>/../shared/data/splits``."""
     if os.environ.get("EON_SPLITS"):
         return Path(os.environ["EON_SPLITS"])
-    return Path(__file__).resolve().parents[2].parent / "shared" / "data" / "splits"
+    return Path(__file__).resolve().parents[4] / "shared" / "data" / "splits"
 
 
 def find_scans(scans_dir: Path) -> dict[str, Path]:

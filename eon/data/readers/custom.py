@@ -8,7 +8,7 @@ Layout (docs/custom_data.md has the full description)::
       labels/<scene>.txt       one object per line (an empty file: a scene without objects)
       train.txt val.txt test.txt   optional: scene names, one per line
 
-Point clouds (`eon.data.pointcloud_io.read_point_cloud`): ``.ply``/``.pcd`` (open3d; RGB kept),
+Point clouds (`eon.data.io.pointcloud.read_point_cloud`): ``.ply``/``.pcd`` (open3d; RGB kept),
 ``.npy``/``.npz`` (an array [N, 3+F]), ``.bin`` (float32 rows of x, y, z + ``bin_features``
 columns, default 1: x y z intensity), ``.las``/``.laz`` (laspy; RGB kept).
 
@@ -45,10 +45,10 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from eon.data.classes import SYMMETRY_FOUR_FOLD, SYMMETRY_INFINITE, SYMMETRY_NONE, SYMMETRY_TWO_FOLD
-from eon.data.pointcloud_io import EXTENSIONS, UNITS, read_point_cloud
-from eon.data.prepare import _readable_cache, progress_line, write_cache
-from eon.data.scan2cad import prepared_scenes, read_cache
-from eon.data.scannet import instance_from_boxes
+from eon.data.io.pointcloud import EXTENSIONS, UNITS, read_point_cloud
+from eon.data.readers.prepare import _readable_cache, progress_line, write_cache
+from eon.data.readers.scan2cad import prepared_scenes, read_cache
+from eon.data.readers.scannet import instance_from_boxes
 from eon.data.schema import make_scene
 
 SYMMETRY_WORDS = {"none": SYMMETRY_NONE, "2-fold": SYMMETRY_TWO_FOLD, "4-fold": SYMMETRY_FOUR_FOLD,
@@ -551,39 +551,6 @@ class CustomDataset(Dataset):
                           num_classes=len(self.classes))
 
 
-def evaluate_label_folders(predictions_dir, labels_dir, classes_file=None, up_axis: str = "z",
-                           iou_thresholds=(0.25, 0.5)) -> tuple[dict, list[str], list[str]]:
-    """Score a folder of predictions (``<scene>.txt`` with a SCORE column) against a folder of
-    labels, with the indoor evaluator (`eon.eval.indoor`, VoteNet protocol).
-
-    The scenes are those of the predictions folder; each needs a label file. Returns
-    (`IndoorEvaluator.compute` results, scenes evaluated, labelled scenes without predictions).
-    """
-    from eon.eval.indoor import IndoorEvaluator
-
-    predictions_dir, labels_dir = Path(predictions_dir), Path(labels_dir)
-    for folder in (predictions_dir, labels_dir):
-        if not folder.is_dir():
-            raise ValueError(f"{folder}: folder does not exist")
-    classes, _ = read_classes(classes_file if classes_file is not None else default_classes_file(labels_dir))
-    predicted = {p.stem: p for p in sorted(predictions_dir.glob("*.txt")) if not p.name.startswith(".")}
-    if not predicted:
-        raise ValueError(f"{predictions_dir}: no prediction files (<scene>.txt)")
-    evaluator = IndoorEvaluator(classes, iou_thresholds)
-    for scene, path in predicted.items():
-        gt_path = labels_dir / f"{scene}.txt"
-        if not gt_path.is_file():
-            raise ValueError(f"{path}: no label file {gt_path} for this scene")
-        pred, gt = read_labels(path, classes, need_scores=True), read_labels(gt_path, classes)
-        evaluator.update(
-            [{"boxes": boxes_to_scene(pred.boxes, up_axis), "scores": pred.scores, "labels": pred.labels}],
-            [{"boxes": boxes_to_scene(gt.boxes, up_axis), "labels": gt.labels}],
-        )
-    unpredicted = sorted(p.stem for p in labels_dir.glob("*.txt") if p.stem not in predicted and not p.name.startswith("."))
-    return evaluator.compute(), list(predicted), unpredicted
-
-
-
 # ---------------------------------------------------------------------------------------------
 # an example dataset
 
@@ -593,14 +560,14 @@ EXAMPLE_SYMMETRY = {"trash_bin": "round", "table": "2-fold", "bathtub": "2-fold"
 
 def write_example_dataset(out_dir, num_scenes: int = 10, up_axis: str = "z", units: str = "m",
                           formats=(".ply",), seed: int = 0) -> Path:
-    """Write procedural rooms (`eon.data.procedural.ProceduralIndoor`, train split) in the custom
+    """Write procedural rooms (`eon.data.synthetic.indoor.ProceduralIndoor`, train split) in the custom
     layout: ``classes.txt``, ``points/``, ``labels/``, ``train.txt``/``val.txt`` (the last fifth
     held out) under ``out_dir``, clouds and boxes in the ``up_axis`` frame and ``units``.
     Scene i is written in ``formats[i % len(formats)]`` (.ply .pcd .npy .npz .bin .las .laz; .bin
     rows are x y z intensity with intensity 1). A template to copy, and what the tests train on.
     """
     from eon.data.classes import SCAN2CAD_CLASSES
-    from eon.data.procedural import ProceduralIndoor
+    from eon.data.synthetic.indoor import ProceduralIndoor
 
     out_dir = Path(out_dir)
     formats = tuple(f if f.startswith(".") else f".{f}" for f in formats)
@@ -631,7 +598,7 @@ def write_cloud(path, points) -> Path:
     path, points = Path(path), np.asarray(points, np.float64)
     suffix = path.suffix.lower()
     if suffix in (".ply", ".pcd"):
-        from eon.data.pointcloud_io import _import_open3d
+        from eon.data.io.pointcloud import _import_open3d
 
         o3d = _import_open3d()
         o3d.io.write_point_cloud(str(path), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)))

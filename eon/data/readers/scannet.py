@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from eon.data.safe_pickle import load_pickle
+from eon.data.io.safe_pickle import load_pickle
 from eon.data.schema import make_scene
 from eon.geometry.boxes import points_in_boxes
 

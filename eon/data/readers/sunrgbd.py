@@ -19,8 +19,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from eon.data.scannet import MMDet3DInfos, instance_from_boxes
-from eon.data.pointcloud_io import load_numpy
+from eon.data.readers.scannet import MMDet3DInfos, instance_from_boxes
+from eon.data.io.pointcloud import load_numpy
 from eon.data.schema import make_scene
 from eon.geometry.group import wrap_angle
 
