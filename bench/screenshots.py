@@ -55,7 +55,8 @@ def demo_recording(demo_dir: Path, rrd: Path) -> Path:
 
 def training_recording(work: Path, rrd: Path):
     """A short `eon train` with telemetry, recorded by a monitor in this process; returns the monitor."""
-    from services.monitor import Monitor, free_port
+    from eon.train.distributed import free_port
+    from services.monitor import Monitor
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run_dir = work / "training"

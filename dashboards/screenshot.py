@@ -20,7 +20,8 @@ import tempfile
 from glob import glob
 from pathlib import Path
 
-from services.monitor import free_port, viewer_executable
+from dashboards.viewer import viewer_executable
+from eon.train.distributed import free_port
 
 VULKAN_ICDS = "/usr/share/vulkan/icd.d/*.json"
 PACKAGES = "xvfb mesa-vulkan-drivers"

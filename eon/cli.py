@@ -113,6 +113,7 @@ def cmd_configs(args) -> int:
 def cmd_train(args) -> int:
     from eon.pipeline import train
     from eon.telemetry import open_telemetry
+    from eon.train.distributed import cleanup_distributed
 
     config = _experiment(args)
     run_dir = Path(args.out or Path("runs") / config.name)
@@ -123,6 +124,7 @@ def cmd_train(args) -> int:
     finally:
         if telemetry is not None:
             telemetry.close()
+        cleanup_distributed()  # a torchrun worker leaves its process group before it exits
     print(f"trained {summary['step']} steps; run directory {run_dir}")
     return 0
 

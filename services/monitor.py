@@ -21,7 +21,6 @@ import argparse
 import logging
 import os
 import queue
-import shutil
 import signal
 import socket
 import subprocess
@@ -30,6 +29,8 @@ import threading
 import time
 from collections.abc import Sequence
 
+from dashboards.viewer import viewer_executable
+from eon.train.distributed import free_port
 from eon.telemetry import payload
 from eon.telemetry.config import DEFAULT_ENDPOINT, check_endpoints, check_run_name, zenoh_config
 
@@ -50,21 +51,6 @@ def parse_key(key: str) -> tuple[str, int, str]:
     if parts[3] not in KINDS + ("alive",):
         raise ValueError(f"{key}: unknown message kind {parts[3]!r}")
     return check_run_name(parts[1], key), int(parts[2]), parts[3]
-
-
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def viewer_executable() -> str:
-    """The `rerun` viewer: on PATH, or next to this Python (a virtual environment's bin)."""
-    exe = shutil.which("rerun") or os.path.join(os.path.dirname(sys.executable), "rerun")
-    if not os.path.exists(exe):
-        raise ValueError("cannot start a viewer: no `rerun` executable on PATH")
-    return exe
 
 
 def spawn_viewer(memory_limit: str = "2GB") -> tuple[subprocess.Popen, str]:

@@ -146,11 +146,6 @@ def wrap_model(module: nn.Module, info: DistInfo, device: torch.device, sync_bn:
     return nn.parallel.DistributedDataParallel(module, device_ids=device_ids)
 
 
-def unwrap_model(module: nn.Module) -> nn.Module:
-    """The module inside a DDP wrapper (or the module itself)."""
-    return module.module if isinstance(module, nn.parallel.DistributedDataParallel) else module
-
-
 def all_reduce_mean(values: torch.Tensor, info: DistInfo) -> torch.Tensor:
     """Mean of ``values`` over ranks (a copy; unchanged when not distributed)."""
     values = values.detach().clone()
