@@ -193,7 +193,8 @@ class SeedLoss(TensorDictModuleBase):
         weight = torch.where(foreground, self.foreground_weight, self.background_weight)
         bce = F.binary_cross_entropy_with_logits(td["seed", "foreground_logits"], foreground.float(), reduction="none")
         foreground_loss = (bce * weight).sum() / weight.sum()
-        log_probs = torch.log_softmax(td["seed", "orientation_logits"], dim=-1)
+        # float32 even under autocast (bf16 logits would give a bf16 loss); a no-op in float32
+        log_probs = torch.log_softmax(td["seed", "orientation_logits"].float(), dim=-1)
         # minimum CE over equivalent bins == -log of the largest equivalent probability
         best = log_probs.masked_fill(~labels["equivalent_bins"], -math.inf).amax(dim=-1)
         best = torch.where(foreground, best, torch.zeros_like(best))

@@ -62,6 +62,36 @@ def test_eval_prints_the_kitti_table_and_writes_json(run, tmp_path, capsys):
     assert set(results["Car"]["3d"]["AP40"]) == {"easy", "moderate", "hard"}
 
 
+def perfect_ap(num_gt: int, ap: str) -> float:
+    """The AP (percent) the KITTI protocol gives detections that are exactly the ``num_gt`` valid
+    ground-truth objects: precision 1 at the first min(num_gt, 41) of the 41 recall positions (one
+    score threshold per true positive, `get_thresholds`) and 0 after them (the devkit's rule, see
+    eon/eval/kitti.py), so AP|R40 = 100 (n - 1) / 40 and AP|R11 = 100 (number of the positions
+    0, 4, ..., 40 below n) / 11: 100 only from 41 objects on, 0 (R40) for a single one."""
+    positions = range(0, 41, 4) if ap == "AP11" else range(1, 41)
+    return 100.0 * sum(p < min(num_gt, 41) for p in positions) / len(positions)
+
+
+def assert_perfect(results: dict, metrics=("3d",)) -> None:
+    """Every class and difficulty with valid ground truth scores `perfect_ap` (None without). The
+    tolerance is float rounding only: precision is exactly 1.0 or 0.0 at every position, so the AP
+    is a sum of ones / 11 or 40 * 100 (error ~1e-14), while one true positive lost costs 2.5 (R40)
+    and a false positive above a true positive's score pulls a precision below 1."""
+    checked = 0
+    for cls, by_metric in results.items():
+        for difficulty, n in by_metric["num_gt"].items():
+            for metric in metrics:
+                for ap in ("AP11", "AP40"):
+                    got = by_metric[metric][ap][difficulty]
+                    if n == 0:
+                        assert got is None, (cls, metric, ap, difficulty, got)
+                        continue
+                    expected = perfect_ap(n, ap)
+                    assert got == pytest.approx(expected, abs=1e-9), (cls, metric, ap, difficulty, n, got, expected)
+                    checked += 1
+    assert checked, "no class had valid ground truth"
+
+
 class GroundTruthDetector(nn.Module):
     """Detects exactly the ground truth (scores 1, 0.99, ...): an oracle for the evaluation path."""
 
@@ -98,17 +128,20 @@ def test_ground_truth_detections_score_like_the_annotations_themselves():
         np.testing.assert_allclose(projected["bbox"], frame.objects.bbox2d, atol=1e-3)
         np.testing.assert_allclose(np.cos(projected["alpha"] - frame.objects.alpha), 1.0, atol=1e-6)
     assert results == kitti_eval(gt_frames, det_frames)
-    car = results["Car"]["3d"]["AP40"]["moderate"]
-    assert car is not None and car > 0
+    # the oracle's boxes, 2D boxes and alpha are the annotation's: the protocol's ceiling everywhere
+    assert results["Car"]["num_gt"]["moderate"] >= 2  # so AP|R40 moderate is above 0 (see perfect_ap)
+    assert_perfect(results, metrics=("bbox", "bev", "3d", "aos"))
 
 
 def test_kitti_frame_ground_truth_is_found(real_data_dir):
     config = load_experiment("kitti_eon_pointrcnn", [*TINY_STREET, f"data.root={real_data_dir / 'kitti'}"])
     dataset = eval_datasets(config)["val"]
     results = evaluate(GroundTruthDetector(), dataset, config)
-    # the oracle's 3D boxes are exact: every Car / Pedestrian / Cyclist in the frame is found
-    for cls in KITTI_CLASSES:
-        assert results[cls]["3d"]["AP40"]["hard"] > 0, cls
+    # the oracle's 3D boxes are exact: every Car / Pedestrian / Cyclist in the frame is found, so
+    # BEV and 3D AP are the protocol's ceiling (its 2D boxes are projections, not label_2's own:
+    # 2D AP and AOS may be lower)
+    assert all(results[cls]["num_gt"]["hard"] > 0 for cls in KITTI_CLASSES)
+    assert_perfect(results, metrics=("bev", "3d"))
 
 
 def test_verify_passes_for_eon_pointrcnn_and_fails_for_pointrcnn(capsys):

@@ -16,6 +16,7 @@ EON_CONFIGS = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config", EON_CONFIGS)
 def test_verify_passes_for_the_shipped_eon_configs(config, capsys):
     assert main(["verify", config]) == 0

@@ -319,7 +319,6 @@ def test_evaluating_label_folders(dataset, tmp_path):
 
 @pytest.mark.parametrize("suffix", [".las", ".laz"])
 def test_las_and_laz_clouds_round_trip(tmp_path, suffix):
-    pytest.importorskip("laspy")
     points = np.random.default_rng(0).uniform(-5, 5, (300, 3))
     write_cloud(tmp_path / f"a{suffix}", points)
     got, features = read_point_cloud(tmp_path / f"a{suffix}")

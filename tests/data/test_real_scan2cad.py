@@ -22,10 +22,15 @@ from eon.data.readers.scan2cad import (
 from eon.data.readers.scannet import read_ply_vertices
 from eon.geometry.boxes import points_in_boxes, points_to_box_frame
 
-SPLITS = default_splits_dir()
-pytestmark = pytest.mark.skipif(
-    not (SPLITS / "shapenet_taxonomy.json").exists(), reason=f"dataset metadata not found at {SPLITS} (set EON_SPLITS)"
-)
+
+@pytest.fixture(scope="module")
+def splits() -> Path:
+    """The dataset metadata folder (../shared/data/splits or $EON_SPLITS); skips the tests that
+    need it when it is absent (the PLY reader and JSON tests need none and always run)."""
+    path = default_splits_dir()
+    if not (path / "shapenet_taxonomy.json").exists():
+        pytest.skip(f"dataset metadata not found at {path} (set EON_SPLITS)")
+    return path
 
 
 @pytest.fixture(scope="module")
@@ -39,8 +44,8 @@ def annotation_file(real_sample) -> Path:
 
 
 @pytest.fixture(scope="module")
-def class_map():
-    return ShapeNetClassMap(SPLITS / "shapenet_taxonomy.json")
+def class_map(splits):
+    return ShapeNetClassMap(splits / "shapenet_taxonomy.json")
 
 
 @pytest.fixture(scope="module")
@@ -188,27 +193,27 @@ def _fake_scans(tmp_path, ply, annotation_file):
     return scans, annotation
 
 
-def test_prepare_goes_on_past_a_broken_scene_and_restarts(tmp_path, ply, annotation_file):
+def test_prepare_goes_on_past_a_broken_scene_and_restarts(tmp_path, ply, annotation_file, splits):
     scans, annotation = _fake_scans(tmp_path, ply, annotation_file)
     out = tmp_path / "prepared"
-    report = prepare_scannet(scans, annotation, out, SPLITS, progress=False)
+    report = prepare_scannet(scans, annotation, out, splits, progress=False)
     assert report.written == ["scene0470_00"]
     assert list(report.failed) == ["scene0471_00"]
     assert "scene0471_00_vh_clean_2.ply: truncated PLY" in report.failed["scene0471_00"]
     assert "1 written, 0 already done, 1 failed" in str(report) and "scene0471_00" in str(report)
     assert sorted(p.name for p in out.glob("*.npz")) == ["scene0470_00.npz"]  # no temp files left
 
-    again = prepare_scannet(scans, annotation, out, SPLITS, progress=False)
+    again = prepare_scannet(scans, annotation, out, splits, progress=False)
     assert again.written == [] and again.skipped == ["scene0470_00"]
     # a prepared file cut short (a kill mid-copy, a full disk) is prepared again, not counted as done
     whole = (out / "scene0470_00.npz").read_bytes()
     (out / "scene0470_00.npz").write_bytes(whole[: len(whole) // 2])
-    redone = prepare_scannet(scans, annotation, out, SPLITS, progress=False)
+    redone = prepare_scannet(scans, annotation, out, splits, progress=False)
     assert redone.written == ["scene0470_00"] and (out / "scene0470_00.npz").read_bytes() == whole
     empty = tmp_path / "no_scans"
     empty.mkdir()
     with pytest.raises(ValueError, match="no ScanNet scans found"):
-        prepare_scannet(empty, annotation, out, SPLITS, progress=False)
+        prepare_scannet(empty, annotation, out, splits, progress=False)
 
     dataset = ScanNetScan2CAD(out, "train")  # scene0470_00 is in the Scan2CAD train list
     assert len(dataset) == 1 and len(ScanNetScan2CAD(out, "val")) == 0
@@ -219,14 +224,14 @@ def test_prepare_goes_on_past_a_broken_scene_and_restarts(tmp_path, ply, annotat
     assert (counts >= 300).all(), counts.tolist()
 
 
-def test_prepare_applies_the_axis_alignment_to_points_and_boxes(tmp_path, ply, annotation_file):
+def test_prepare_applies_the_axis_alignment_to_points_and_boxes(tmp_path, ply, annotation_file, splits):
     scans, annotation = _fake_scans(tmp_path, ply, annotation_file)
     shutil.rmtree(scans / "scene0471_00")
     (scans / "scene0470_00" / "scene0470_00.txt").write_text(
         "sceneType = Apartment\naxisAlignment = 0 -1 0 2.5 1 0 0 -1.0 0 0 1 0.1 0 0 0 1\n"
     )
     out = tmp_path / "prepared"
-    prepare_scannet(scans, annotation, out, SPLITS, progress=False)
+    prepare_scannet(scans, annotation, out, splits, progress=False)
     scene = ScanNetScan2CAD(out)[0]
     xyz, _ = read_ply_vertices(ply)
     np.testing.assert_allclose(scene["points"][:, 0].numpy(), -xyz[:, 1] + 2.5, atol=1e-5)
@@ -234,10 +239,10 @@ def test_prepare_applies_the_axis_alignment_to_points_and_boxes(tmp_path, ply, a
     assert (counts >= 300).all(), counts.tolist()
 
 
-def test_mean_sizes_follow_our_box_axes(sample):
+def test_mean_sizes_follow_our_box_axes(sample, splits):
     """dx is the front axis: thin for displays and bookshelves, and the sample trash bin agrees."""
     _, _, _, boxes, labels, _ = sample
-    means = scan2cad_mean_sizes(SPLITS / "scan2cad" / "mean_size.npy")
+    means = scan2cad_mean_sizes(splits / "scan2cad" / "mean_size.npy")
     assert means.shape == (10, 3)
     for name in ("display", "bookshelf"):
         row = means[SCAN2CAD_CLASSES.index(name)]

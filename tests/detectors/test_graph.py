@@ -9,6 +9,7 @@ from eon.data.classes import PROCEDURAL_MEAN_SIZES
 from eon.data.collate import collate_scenes
 from eon.data.synthetic.indoor import ProceduralIndoor
 from eon.data.transforms import Compose, HeightFeature, ResamplePoints
+from eon.geometry.group import rotate_points_yaw
 from eon.models.votenet.config import VoteNetLossConfig
 from eon.models.votenet.graph import build_votenet, build_votenet_loss
 from eon.nn.backbones import KPConvBackbone
@@ -52,14 +53,52 @@ def test_ion_is_not_equivariant(batch):
     assert not report.passed  # ... but boxes cannot rotate without an orientation hypothesis
 
 
+class OracleBoxes(torch.nn.Module):
+    """A stub detector with one proposal per object, objectness 1: its ground-truth box (exact at
+    object level), or with ``axis_aligned`` the axis-aligned bounding box of its points (whose
+    size changes when the object turns in place, as for a detector blind to object orientation)."""
+
+    def __init__(self, axis_aligned: bool):
+        super().__init__()
+        self.axis_aligned = axis_aligned
+
+    def forward(self, scene):
+        boxes = scene["gt", "boxes"].clone()
+        if self.axis_aligned:
+            for i in range(boxes.shape[1]):
+                mine = scene["points"][0][scene["instance"][0] == i]
+                if len(mine):
+                    low, high = mine.min(0).values, mine.max(0).values
+                    boxes[0, i] = torch.cat([(low + high) / 2, high - low, torch.zeros(1)])
+        scene["proposal", "boxes"] = boxes
+        scene["proposal", "objectness"] = scene["gt", "mask"].float()
+        return scene
+
+
 def test_object_level_size_change_is_reported(batch):
-    detector = _detector()
     probe = batch[:1]
     instance = pick_probe_object(probe)
+    detector = _detector()
     # turning by 0 degrees changes nothing: the measurement matches the same proposal again
     assert object_size_change(detector, probe, instance, angles_deg=(0.0,)) == 0.0
-    change = object_size_change(detector, probe, instance, angles_deg=(30.0, 60.0))
-    assert math.isfinite(change) and change >= 0.0
+    assert math.isfinite(object_size_change(detector, probe, instance, angles_deg=(30.0, 60.0)))
+
+    # (the untrained tiny detector's sizes hardly depend on its input: 0.0 at 30 and 60 degrees
+    # here, ~1e-5 for other seeds; so the measurement itself is checked on stubs of known answer)
+    angles = (30.0, 60.0)
+    assert object_size_change(OracleBoxes(axis_aligned=False), probe, instance, angles_deg=angles) == 0.0
+    # by hand: the object's points turned about its box centre, the change of their extent
+    box = probe["gt", "boxes"][0, instance]
+    points = probe["points"][0][probe["instance"][0] == instance]
+    extent = points.max(0).values - points.min(0).values
+    by_hand = []
+    for degrees in angles:
+        turned = rotate_points_yaw(points - box[:3], torch.tensor(math.radians(degrees))) + box[:3]
+        turned_extent = turned.max(0).values - turned.min(0).values
+        by_hand.append(float(((turned_extent - extent).abs() / extent).mean()))
+    assert min(by_hand) > 0.01 and by_hand[0] != by_hand[1], by_hand  # a probe the measurement can tell from 0
+    change = object_size_change(OracleBoxes(axis_aligned=True), probe, instance, angles_deg=angles)
+    assert change == pytest.approx(sum(by_hand) / len(by_hand), rel=1e-5), (change, by_hand)
 
 
 def test_select_subsequence_runs_seed_only_and_up_to_aggregation(batch):

@@ -90,12 +90,14 @@ def overfit(request, tmp_path_factory):
     return config, detector, rooms, maps
 
 
+@pytest.mark.slow
 def test_detector_overfits_a_few_rooms(overfit):
     config, detector, rooms, maps = overfit
     assert sorted(maps) == checkpoints(config.name)
     assert statistics.mean(maps.values()) > OVERFIT_MAP[config.name], (config.name, maps)
 
 
+@pytest.mark.slow
 def test_votes_of_foreground_seeds_move_to_their_centres(overfit):
     config, detector, rooms, _ = overfit
     ratio = vote_ratio(detector, rooms, config)  # an untrained vote head: about 1

@@ -4,14 +4,13 @@ import math
 
 import numpy as np
 import pytest
+import shapely  # the test extra's reference (pip install -e '.[test]'); missing = a broken install
 import torch
 
 from eon.geometry import iou
 from eon.geometry.boxes import box_corners
 from eon.geometry.group import rotate_boxes_by_element
 from eon.geometry.iou import box_intersection_3d, box_iou_3d, box_iou_bev
-
-shapely = pytest.importorskip("shapely")
 
 
 def _random_boxes(k, gen, spread=1.0):

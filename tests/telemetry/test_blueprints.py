@@ -1,14 +1,12 @@
 """Dashboards: blueprint views point at the entity paths the logging functions write."""
 
 import pytest
+import rerun as rr
+import rerun.blueprint as rrb
+from rerun.chunk import RrdReader
 
-rr = pytest.importorskip("rerun")
-rrb = pytest.importorskip("rerun.blueprint")
-
-from rerun.chunk import RrdReader  # noqa: E402
-
-from dashboards import training  # noqa: E402
-from dashboards.blueprints import (  # noqa: E402
+from dashboards import training
+from dashboards.blueprints import (
     axis_top,
     detection_view,
     eval_plots,

@@ -7,20 +7,19 @@ import uuid
 
 import numpy as np
 import pytest
+import rerun as rr
 import torch
+from rerun.chunk import RrdReader
 from torch import nn
 
-rr = pytest.importorskip("rerun")
+from test_monitor import read_rrd
 
-from rerun.chunk import RrdReader  # noqa: E402
-from test_monitor import read_rrd  # noqa: E402
-
-from dashboards import training  # noqa: E402
-from dashboards.blueprints import monitor_blueprint  # noqa: E402
-from dashboards.curves import write_learning_curves  # noqa: E402
-from dashboards.scene import TRUTH_COLOR  # noqa: E402
-from eon.demo import write_recording  # noqa: E402
-from eon.experiment import load_experiment  # noqa: E402
+from dashboards import training
+from dashboards.blueprints import monitor_blueprint
+from dashboards.curves import write_learning_curves
+from dashboards.scene import TRUTH_COLOR
+from eon.demo import write_recording
+from eon.experiment import load_experiment
 
 SKIP = ("log_time", "log_tick", "rerun.controls.RowId")
 
@@ -137,15 +136,65 @@ def test_demo_blueprint_has_a_view_per_model_from_the_same_camera(demo_rrd):
     assert "White wireframes" in legend["TextDocument:text"][0]
 
 
+class TruthAndFalseAlarms(nn.Module):
+    """A detector stub: every ground-truth box of the batch (exact, so a true positive at any IoU
+    threshold) and ``false_alarms`` boxes far from every room (false positives), each detection
+    with its own score; ``self.detections`` keeps (room, score, is a true positive) of the last call."""
+
+    def __init__(self, truth_scores, false_alarms):
+        super().__init__()
+        self.truth_scores, self.false_alarms = list(truth_scores), list(false_alarms)
+
+    def forward(self, td):
+        b, m = td["gt", "mask"].shape
+        k = m + len(self.false_alarms)
+        boxes, scores = torch.zeros(b, k, 7), torch.zeros(b, k)
+        labels, mask = torch.zeros(b, k, dtype=torch.long), torch.zeros(b, k, dtype=torch.bool)
+        boxes[:, :m], labels[:, :m], mask[:, :m] = td["gt", "boxes"], td["gt", "labels"], td["gt", "mask"]
+        truth = iter(self.truth_scores)
+        self.detections = []
+        for room in range(b):
+            for j in torch.nonzero(td["gt", "mask"][room])[:, 0].tolist():
+                scores[room, j] = next(truth)
+                self.detections.append((room, float(scores[room, j]), True))
+        for i, score in enumerate(self.false_alarms):  # all in room 0, 100 m away, 1 m apart
+            boxes[0, m + i] = torch.tensor([100.0 + i, 100.0, 0.5, 0.5, 0.5, 0.5, 0.0])
+            scores[0, m + i], mask[0, m + i] = score, True
+            self.detections.append((0, float(scores[0, m + i]), False))
+        td.set(("detection", "boxes"), boxes)
+        td.set(("detection", "scores"), scores)
+        td.set(("detection", "labels"), labels)
+        td.set(("detection", "mask"), mask)
+        return td
+
+
+def best_f1_threshold(detections, num_truth) -> float:
+    """The score threshold of best F1 = 2 TP / (kept + ground truth), keeping the detections that
+    score at least it; on a tie the higher threshold."""
+    def f1(threshold):
+        kept = [tp for _, score, tp in detections if score >= threshold]
+        return 2 * sum(kept) / (len(kept) + num_truth)
+
+    return max(sorted({s for _, s, _ in detections}, reverse=True), key=f1)
+
+
 def test_demo_keeps_each_models_best_f1_detections_by_default(tmp_path):
     config = load_experiment("demo_eon_votenet", ["data.procedural.num_val_scenes=3"])
-    detector = FixedDetections([0.9, 0.6, 0.2], [0, 1, 2])
+    # true positives at 0.98, 0.96, ... (distinct, two decimals as the view's title prints them),
+    # false alarms: 2 above most of them, and 3 between each of the lower ones: F1 peaks in between
+    truth = [round(0.98 - 0.02 * i, 2) for i in range(40)]
+    alarms = [0.997, 0.993] + [round(s - 0.004 - 0.003 * j, 3) for s in truth[12:30] for j in range(3)]
+    detector = TruthAndFalseAlarms(truth, alarms)
     rrd = write_recording(tmp_path / "d.rrd", {"VoteNet": detector}, config)
+    num_truth = sum(tp for _, _, tp in detector.detections)
+    assert 12 < num_truth <= len(truth), num_truth  # some of the lower true positives are there
+    expected = best_f1_threshold(detector.detections, num_truth)
+    assert expected not in (max(truth), min(s for _, s, tp in detector.detections if tp))  # not an end
     (view,) = [v for v in views(rrd) if v["kind"] == "3D"]
-    threshold = float(view["name"].rsplit(">= ", 1)[1])
-    assert threshold in (0.9, 0.6, 0.2)  # one of its scores: the one of best F1 over the rooms
-    kept = [label for label in read_rrd(rrd)["/demo/VoteNet/pred"][0]["Boxes3D:labels"]]
-    assert kept == [f"{n} {s:.2f}" for n, s in zip(("chair", "table", "cabinet"), (0.9, 0.6, 0.2)) if s >= threshold]
+    kept_in_room = [s for room, s, _ in detector.detections if room == 0 and s >= expected]
+    assert view["name"] == f"VoteNet: {len(kept_in_room)} detections scoring >= {expected:.2f}"
+    (pred,) = read_rrd(rrd)["/demo/VoteNet/pred"]
+    assert sorted(label.rsplit(" ", 1)[1] for label in pred["Boxes3D:labels"]) == sorted(f"{s:.2f}" for s in kept_in_room)
 
 
 # ---------------------------------------------------------------------------- training dashboard

@@ -15,22 +15,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rerun  # noqa: F401  mandatory dependencies (pyproject.toml): a broken install fails, it is not skipped
 import torch
+import zenoh  # noqa: F401
 from tensordict import TensorDict
 from torch import nn
 
-pytest.importorskip("zenoh")
-pytest.importorskip("rerun")
+from detectors.tiny import TINY_OVERRIDES
+from test_monitor import free_endpoint, read_rrd, texts
 
-from detectors.tiny import TINY_OVERRIDES  # noqa: E402
-from test_monitor import free_endpoint, read_rrd, texts  # noqa: E402
-
-from eon.experiment import load_experiment  # noqa: E402
-from eon.pipeline import ProbeScene, eval_datasets, train  # noqa: E402
-from eon.telemetry import TelemetryConfig  # noqa: E402
-from eon.telemetry.payload import flatten_eval  # noqa: E402
-from eon.train.checkpoint import load_checkpoint  # noqa: E402
-from eon.train.distributed import torchrun_command  # noqa: E402
+from eon.experiment import load_experiment
+from eon.pipeline import ProbeScene, eval_datasets, train
+from eon.telemetry import TelemetryConfig
+from eon.telemetry.payload import flatten_eval
+from eon.train.checkpoint import load_checkpoint
+from eon.train.distributed import torchrun_command
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = "configs/procedural_eon_votenet.yaml"
@@ -205,6 +204,7 @@ def stop_monitor(proc: subprocess.Popen, log: Path) -> None:
             proc.kill()
 
 
+@pytest.mark.slow
 def test_two_rank_torchrun_training_is_recorded_by_a_live_monitor(tmp_path):
     endpoint, run = free_endpoint(), unique_run("e2e")
     rrd, log = tmp_path / "run.rrd", tmp_path / "monitor.log"

@@ -12,24 +12,24 @@ import time
 
 import numpy as np
 import pytest
+import rerun  # noqa: F401  mandatory dependencies (pyproject.toml): a broken install fails, it is not skipped
+import zenoh  # noqa: F401
 
-pytest.importorskip("zenoh")
-pytest.importorskip("rerun")
+from test_end_to_end import CONFIG, REPO, TINY, start_monitor, subprocess_env, train_argv, unique_run
+from test_monitor import free_endpoint, pump, read_rrd, texts
 
-from test_end_to_end import CONFIG, REPO, TINY, start_monitor, subprocess_env, train_argv, unique_run  # noqa: E402
-from test_monitor import free_endpoint, pump, read_rrd, texts  # noqa: E402
-
-from eon.experiment import load_experiment  # noqa: E402
-from eon.pipeline import train  # noqa: E402
-from eon.telemetry import Telemetry, TelemetryConfig, open_telemetry  # noqa: E402
-from eon.telemetry.config import zenoh_config  # noqa: E402
-from eon.telemetry.payload import encode_arrays  # noqa: E402
-from services.monitor import Monitor  # noqa: E402
+from eon.experiment import load_experiment
+from eon.pipeline import train
+from eon.telemetry import Telemetry, TelemetryConfig, open_telemetry
+from eon.telemetry.config import zenoh_config
+from eon.telemetry.payload import encode_arrays
+from services.monitor import Monitor
 
 BLOCKED_SEND_S = 1.0  # a step that waits on a dead peer takes at least this much longer
 STEPS = 12  # one rank, batch 1 (12 train scenes): the monitor is killed after step 4
 
 
+@pytest.mark.slow
 def test_killing_the_monitor_neither_stops_nor_slows_training(tmp_path):
     endpoint, run = free_endpoint(), unique_run("kill")
     out, log = tmp_path / "run", tmp_path / "monitor.log"

@@ -10,14 +10,12 @@ import time
 
 import numpy as np
 import pytest
+import rerun  # noqa: F401  mandatory dependencies (pyproject.toml): a broken install fails, it is not skipped
+import zenoh  # noqa: F401
+from rerun.chunk import RrdReader
 
-pytest.importorskip("zenoh")
-pytest.importorskip("rerun")
-
-from rerun.chunk import RrdReader  # noqa: E402
-
-from eon.telemetry import Telemetry, TelemetryConfig  # noqa: E402
-from services.monitor import Monitor, main, parse_key  # noqa: E402
+from eon.telemetry import Telemetry, TelemetryConfig
+from services.monitor import Monitor, main, parse_key
 
 CLASSES = ["chair", "table", "sofa"]
 

@@ -75,6 +75,7 @@ def two_rank_run(tmp_path_factory):
     return run_dir, _torchrun(run_dir)
 
 
+@pytest.mark.slow
 def test_two_rank_gloo_run_finishes_and_rank0_checkpoints(two_rank_run):
     run_dir, rows = two_rank_run
     assert [r["step"] for r in rows] == [1, 2, 3, 4, 5, 6]  # one writer (rank 0)
@@ -84,6 +85,7 @@ def test_two_rank_gloo_run_finishes_and_rank0_checkpoints(two_rank_run):
     assert not [p for p in (run_dir / "checkpoints").iterdir() if p.name.startswith(".")]
 
 
+@pytest.mark.slow
 def test_killed_rank_is_restarted_and_resumes_from_the_checkpoint(tmp_path, two_rank_run):
     ref_dir, ref_rows = two_rank_run
     # rank 1 dies in its 6th loss call (step 6) on the first attempt; last.pt then holds step 4

@@ -246,23 +246,47 @@ def test_config_from_dict():
         TrainConfig.from_dict({"lrr": 1.0})
 
 
-def test_amp_on_cpu_trains_a_detector_with_bf16_matmuls_and_float32_weights(tmp_path):
+@pytest.mark.parametrize("amp", [False, True])
+def test_a_detector_trains_in_float32_and_amp_on_cpu_only_runs_bf16_matmuls(tmp_path, amp):
+    """amp=false: everything float32. amp=true: the forward's matmuls in bf16 (CPU autocast), but
+    the weights, their gradients, the optimizer's state and the loss that is backpropagated stay
+    float32."""
     from eon.experiment import build_dataset, build_model, load_experiment
     from eon.pipeline import make_collate
     from tests.detectors.tiny import TINY_OVERRIDES
 
-    config = load_experiment("procedural_eon_votenet", [*TINY_OVERRIDES, "train.batch_size=2", "train.amp=true",
+    config = load_experiment("procedural_eon_votenet", [*TINY_OVERRIDES, "train.batch_size=2", f"train.amp={str(amp).lower()}",
                                                         "train.device=cpu", "train.epochs=1", "train.log_every=1"])
     detector, loss = build_model(config)
-    seen = []
+    seen, outputs, losses = [], [], []
     linear = next(m for m in detector.modules() if isinstance(m, torch.nn.Linear))
     linear.register_forward_hook(lambda module, args, out: seen.append(out.dtype))
+    # what the detector wrote into the batch (the loss's input) and the losses it computed
+    loss.register_forward_pre_hook(lambda module, args: outputs.append(
+        {k: v.dtype for k, v in args[0].items(True, True) if v.is_floating_point()}))
+    loss.register_forward_hook(lambda module, args, out: losses.append(
+        {k: v.dtype for k, v in (out if out is not None else args[0])["loss"].items(True, True)}))
     trainer = Trainer(detector, loss, build_dataset(config.data, "train", train=True),
                       make_collate(config.data.max_objects), config.train, tmp_path)
-    assert trainer.amp_dtype == torch.bfloat16
+    assert trainer.amp_dtype == (torch.bfloat16 if amp else None)
     assert trainer.fit(max_steps=2)["step"] == 2
-    assert seen and set(seen) == {torch.bfloat16}  # the forward ran under bf16 autocast
+    assert len(outputs) == len(losses) == 2 and len(seen) >= 2
     assert all(p.dtype == torch.float32 and torch.isfinite(p).all() for p in detector.parameters())
+    grads = [p.grad for p in detector.parameters() if p.grad is not None]
+    assert grads and {g.dtype for g in grads} == {torch.float32}
+    state = [t for s in trainer.optimizer.state.values() for t in s.values() if torch.is_tensor(t) and t.numel() > 1]
+    assert state and {t.dtype for t in state} == {torch.float32}
+    assert all(step["total"] == torch.float32 for step in losses)
+    if amp:
+        assert set(seen) == {torch.bfloat16}  # the forward ran under bf16 autocast
+        # every loss is computed in float32 from the bf16 forward (the orientation loss was bf16)
+        assert all({k: d for k, d in step.items() if d != torch.float32} == {} for step in losses)
+    else:
+        assert set(seen) == {torch.float32}
+        for step in outputs:
+            assert {k: d for k, d in step.items() if d != torch.float32} == {}
+        for step in losses:
+            assert {k: d for k, d in step.items() if d != torch.float32} == {}
     rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows] == [1, 2] and all(math.isfinite(r["loss/total"]) for r in rows)
 

@@ -42,7 +42,7 @@ class RegionOrientationLoss(TensorDictModuleBase):
             yaw = torch.gather(gt_boxes[..., 6], 1, assignment)
             symmetry = torch.gather(td["gt", "symmetry"], 1, assignment)
             allowed = equivalent_bins(yaw, symmetry, self.num_rotations)
-            best = torch.log_softmax(logits, dim=-1).masked_fill(~allowed, -math.inf).amax(dim=-1)
+            best = torch.log_softmax(logits.float(), dim=-1).masked_fill(~allowed, -math.inf).amax(dim=-1)
             best = torch.where(positive, best, torch.zeros_like(best))
             loss = -best.sum() / (positive.sum() + 1e-6)
         return TensorDict({"loss": {"region_orientation": loss}}, batch_size=[])
