@@ -55,11 +55,16 @@ def _greedy_sorted(boxes: Tensor, iou_threshold: float, bev: bool, max_kept: int
     iou_fn = box_iou_bev if bev else box_iou_3d
     alive = np.ones(len(boxes), dtype=bool)
     kept: list[int] = []
-    for start in range(0, len(boxes), _BLOCK):
-        rows = start + np.flatnonzero(alive[start : start + _BLOCK])
+    start = 0
+    while start < len(boxes):
+        # a block no taller than the boxes still to keep: with max_kept=64 of 256 candidates the
+        # first block is 64 rows, not 256 (the result does not depend on the block size)
+        block = _BLOCK if max_kept is None else min(_BLOCK, max(8, max_kept - len(kept)))
+        rows = start + np.flatnonzero(alive[start : start + block])
+        start += block
         if len(rows) == 0:
             continue
-        cols = start + np.flatnonzero(alive[start:])
+        cols = rows[0] + np.flatnonzero(alive[rows[0]:])
         # the greedy pass is inherently sequential; numpy keeps it cheap on any device
         overlaps = (iou_fn(boxes[torch.as_tensor(rows, device=boxes.device)],
                            boxes[torch.as_tensor(cols, device=boxes.device)]) > iou_threshold).cpu().numpy()

@@ -19,7 +19,7 @@ from eon.data.readers.scan2cad import (
     scan2cad_boxes,
     scan2cad_mean_sizes,
 )
-from eon.data.readers.scannet import read_ply_vertices
+from eon.data.io.ply import read_ply_vertices
 from eon.geometry.boxes import points_in_boxes, points_to_box_frame
 
 

@@ -123,3 +123,18 @@ def test_empty_and_bad_inputs():
         nms_3d(boxes[None], torch.zeros(2), 0.5)
     with pytest.raises(ValueError, match="max_kept must be >= 1"):
         nms_3d(boxes, torch.zeros(2), 0.5, max_kept=0)
+
+
+def test_max_kept_matches_the_full_pass_across_block_sizes():
+    # blocks shrink to the boxes still to keep; clustered boxes (heavy suppression) over several
+    # blocks must give exactly the reference greedy result, for every max_kept
+    gen = torch.Generator().manual_seed(7)
+    n = 600
+    centres = torch.rand(40, 3, generator=gen) * torch.tensor([20.0, 20.0, 1.0])
+    boxes = torch.cat([centres[torch.randint(0, 40, (n,), generator=gen)] + 0.05 * torch.randn(n, 3, generator=gen),
+                       torch.rand(n, 3, generator=gen) + 1.0, (torch.rand(n, 1, generator=gen) * 2 - 1) * math.pi], -1)
+    scores = torch.rand(n, generator=gen)
+    reference = _reference_nms(boxes, scores, torch.zeros(n, dtype=torch.long), 0.3)
+    assert nms_3d(boxes, scores, 0.3).tolist() == reference and 20 < len(reference) < 300
+    for k in (1, 5, 17, 64, 255, 257, len(reference), len(reference) + 10):
+        assert nms_3d(boxes, scores, 0.3, max_kept=k).tolist() == reference[:k], k

@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from eon.data.readers.scan2cad import ShapeNetClassMap, load_scan2cad_annotations, scan2cad_boxes
-from eon.data.readers.scannet import instance_from_boxes, read_axis_alignment, read_ply_vertices, transform_points
+from eon.data.io.ply import read_ply_vertices
+from eon.data.readers.scannet import instance_from_boxes, read_axis_alignment, transform_points
 
 SPLITS = ("train", "val", "test")
 
