@@ -18,6 +18,7 @@ logged step), ``checkpoints/last.pt`` (+ ``epoch_XXXX.pt`` at epoch ends), ``eva
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import hashlib
 import json
 import math
@@ -320,7 +321,7 @@ class Trainer:
             return self._fit(resume, max_steps)
         finally:
             if lock is not None:
-                lock.unlink(missing_ok=True)
+                release_pid_lock(lock)
 
     def _fit(self, resume, max_steps: int | None) -> dict:
         if self.config.num_threads:
@@ -616,25 +617,53 @@ def lock_run_dir(run_dir: Path) -> Path:
     return lock
 
 
+_HELD_LOCKS: dict[str, int] = {}  # lock path -> open descriptor holding its flock
+
+
 def take_pid_lock(lock: Path) -> bool:
-    """Create the file ``lock`` holding this process's pid; False when another live process holds
-    it. A lock left by a process that is gone (killed), or one this process holds, is taken."""
-    for _ in range(2):
+    """Take the lock file ``lock`` for this process (``fcntl.flock`` on it, the pid written inside
+    for messages); False when another live process holds it. The kernel drops the flock of a
+    process that dies, so a lock left by a killed process is taken over; one this process holds
+    is taken again. A file holding the pid of another live process that does not flock it (an
+    older eon) counts as held too. Release with `release_pid_lock`."""
+    lock = Path(lock)
+    if str(lock) in _HELD_LOCKS:
+        return True
+    for _ in range(20):
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
-            try:
-                holder = int(lock.read_text().strip() or 0)
-            except (OSError, ValueError):
-                holder = 0
-            if holder and holder != os.getpid() and _process_alive(holder):
-                return False
-            lock.unlink(missing_ok=True)  # left by a process that is gone
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            return False
+        try:  # the path may have been released (unlinked) and made anew since we opened it
+            same = os.fstat(fd).st_ino == os.stat(lock).st_ino
+        except FileNotFoundError:
+            same = False
+        if not same:
+            os.close(fd)
             continue
-        with os.fdopen(fd, "w") as f:
-            f.write(str(os.getpid()))
+        try:
+            holder = int(os.pread(fd, 32, 0).decode().strip() or 0)
+        except ValueError:
+            holder = 0
+        if holder and holder != os.getpid() and _process_alive(holder):
+            os.close(fd)
+            return False
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        _HELD_LOCKS[str(lock)] = fd
         return True
     return False
+
+
+def release_pid_lock(lock: Path) -> None:
+    """Give back a lock taken by `take_pid_lock` (the file is removed); nothing if not held."""
+    fd = _HELD_LOCKS.pop(str(Path(lock)), None)
+    if fd is None:
+        return
+    Path(lock).unlink(missing_ok=True)  # while still flocked: a waiter then sees another inode
+    os.close(fd)
 
 
 def _process_alive(pid: int) -> bool:

@@ -1,0 +1,61 @@
+"""`take_pid_lock`: one holder at a time, even when processes race for it (issue 28 item 13: the
+lock used to be created before its pid was written, so a racing process read it empty, took it
+as stale and both held it)."""
+
+import multiprocessing as mp
+import os
+import time
+from pathlib import Path
+
+from eon.train.trainer import release_pid_lock, take_pid_lock
+
+
+def _contend(path: str, trials: int, log: str) -> None:
+    held = []
+    for _ in range(trials):
+        if take_pid_lock(Path(path)):
+            start = time.monotonic()
+            time.sleep(0.001)
+            held.append((start, time.monotonic()))
+            release_pid_lock(Path(path))
+    Path(log).write_text("\n".join(f"{a} {b}" for a, b in held))
+
+
+def test_racing_processes_never_hold_the_lock_together(tmp_path):
+    context = mp.get_context("spawn")
+    logs = [tmp_path / f"held{i}.txt" for i in range(2)]
+    workers = [context.Process(target=_contend, args=(str(tmp_path / "run.lock"), 300, str(log))) for log in logs]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join(60)
+        assert w.exitcode == 0
+    intervals = sorted(tuple(map(float, line.split())) for log in logs for line in log.read_text().splitlines())
+    assert len(intervals) > 50  # both really competed and took it many times
+    overlaps = sum(1 for (_, end), (start, _) in zip(intervals, intervals[1:]) if start < end)
+    assert overlaps == 0
+
+
+def test_a_live_holder_keeps_it_and_a_dead_ones_lock_is_taken_over(tmp_path):
+    lock = tmp_path / "run.lock"
+    context = mp.get_context("spawn")
+    ready, done = context.Event(), context.Event()
+    holder = context.Process(target=_hold_until, args=(str(lock), ready, done))
+    holder.start()
+    assert ready.wait(30)
+    assert not take_pid_lock(lock)  # held by a live process
+    assert lock.read_text().strip() == str(holder.pid)
+    holder.kill()  # killed: the kernel drops its flock; the file with its pid stays behind
+    holder.join(30)
+    assert lock.exists() and take_pid_lock(lock)
+    assert lock.read_text().strip() == str(os.getpid())
+    assert take_pid_lock(lock)  # this process holds it: taken again
+    release_pid_lock(lock)
+    assert not lock.exists()
+    done.set()
+
+
+def _hold_until(path, ready, done):
+    assert take_pid_lock(Path(path))
+    ready.set()
+    done.wait(60)
