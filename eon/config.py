@@ -24,12 +24,35 @@ class ConfigError(ValueError):
     """A config problem, with the file and the dotted key it is about."""
 
 
+class _NoAliasLoader(yaml.SafeLoader):
+    """yaml.SafeLoader without aliases: a config never needs them, and a few hundred bytes of
+    nested aliases expand to gigabytes (a "billion laughs" file hung `eon eval` for a minute)."""
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(None, None, f"YAML aliases (*{event.anchor}) are not allowed in an "
+                                              "EON config; write the value out", event.start_mark)
+        return super().compose_node(parent, index)
+
+
+def parse_yaml(text: str):
+    """Parse config YAML (safe types only, no aliases)."""
+    return yaml.load(text, Loader=_NoAliasLoader)  # noqa: S506 - a SafeLoader subclass
+
+
+def quoted(value, limit: int = 80) -> str:
+    """``repr(value)`` cut to ``limit`` characters, for error messages about any user value."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
 def load_yaml(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: config file not found")
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data = parse_yaml(path.read_text(encoding="utf-8-sig"))  # utf-8-sig: a BOM is not content
     except UnicodeDecodeError as err:
         raise ConfigError(f"{path}: not a YAML text file (byte {err.start} is 0x{err.object[err.start]:02x}, not UTF-8)") from None
     except yaml.YAMLError as err:
@@ -52,7 +75,7 @@ def apply_overrides(data: dict, overrides: list[str], source: str = "command lin
         if not all(parts):
             raise ConfigError(f"{source}: override {item!r} has an empty key")
         try:
-            value = yaml.safe_load(raw) if raw.strip() else None
+            value = parse_yaml(raw) if raw.strip() else None
         except yaml.YAMLError as err:
             raise ConfigError(f"{source}: override {item!r}: value is not valid YAML: {err}") from None
         node = data
@@ -68,7 +91,7 @@ def apply_overrides(data: dict, overrides: list[str], source: str = "command lin
 def from_dict(cls: type, data: Any, source: str, prefix: str = ""):
     """Build dataclass ``cls`` from a mapping, validating keys and types; errors name ``source``."""
     if not isinstance(data, dict):
-        raise ConfigError(f"{source}: {prefix.rstrip('.') or 'config'} must be a mapping, got {data!r}")
+        raise ConfigError(f"{source}: {prefix.rstrip('.') or 'config'} must be a mapping, got {quoted(data)}")
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     hints = typing.get_type_hints(cls)
     kwargs = {}
@@ -110,7 +133,7 @@ def to_dict(obj) -> Any:
 def _convert(tp, value, source: str, key: str):
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
-    bad = ConfigError(f"{source}: '{key}' must be {_describe(tp)}, got {value!r}")
+    bad = ConfigError(f"{source}: '{key}' must be {_describe(tp)}, got {quoted(value)}")
     if tp is Any:
         return value
     if origin in (Union, types.UnionType):
@@ -126,7 +149,7 @@ def _convert(tp, value, source: str, key: str):
         raise bad
     if origin is Literal:
         if value not in args:
-            raise ConfigError(f"{source}: '{key}' must be one of {', '.join(map(repr, args))}, got {value!r}")
+            raise ConfigError(f"{source}: '{key}' must be one of {', '.join(map(repr, args))}, got {quoted(value)}")
         return value
     if dataclasses.is_dataclass(tp):
         return from_dict(tp, value if value is not None else {}, source, key + ".")

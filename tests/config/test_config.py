@@ -138,3 +138,32 @@ def test_a_bad_override_is_named_as_the_command_line_not_the_yaml_file():
         load_experiment("procedural_votenet", ["model.num_proposalz=3"])
     with pytest.raises(ConfigError, match="command-line override"):
         load_experiment("procedural_votenet", ["train.lr=-1"])
+
+
+def test_yaml_aliases_are_refused_before_they_expand(tmp_path):
+    # a "billion laughs" config: 9 levels of 10 aliases (issue 28 item 15: it hung eon eval)
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x, x]"]
+    for i in range(1, 9):
+        lines.append(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]")
+    lines.append("description: *a8")
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text("base: procedural_eon_votenet\n" + "\n".join(lines) + "\n")
+    with pytest.raises(ConfigError, match=r"bomb.yaml.*aliases \(\*a0\) are not allowed") as err:
+        load_experiment(bomb)
+    assert len(str(err.value)) < 1000
+    with pytest.raises(ConfigError, match="aliases"):
+        load_experiment("procedural_eon_votenet", ["description=*a"])
+
+
+def test_a_byte_order_mark_is_not_part_of_the_config(tmp_path):
+    config = tmp_path / "bom.yaml"
+    config.write_bytes("\ufeff# a comment first\nbase: procedural_eon_votenet\ntrain: {epochs: 3}\n".encode())
+    assert load_experiment(config).train.epochs == 3
+
+
+def test_a_huge_bad_value_is_quoted_short(tmp_path):
+    bad = tmp_path / "long.yaml"
+    bad.write_text("base: procedural_eon_votenet\ntrain:\n  epochs: " + "x" * 100000 + "\n")
+    with pytest.raises(ConfigError, match=r"'train.epochs' must be int, got 'xxx.*\.\.\. \(100002 characters\)") as err:
+        load_experiment(bad)
+    assert len(str(err.value)) < 500
