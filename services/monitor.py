@@ -311,12 +311,15 @@ class Monitor:
                 self.handled += 1
             except Exception as err:  # malformed message, or anything else: log, skip, go on
                 self.malformed += 1
-                from dashboards.training import log_monitor_warning
-
                 if self.malformed <= 20:
-                    log.warning("skipped message: %s", err)
-                self._set_time(self.latest_step())
-                log_monitor_warning(self._rec, f"skipped {item[1]}: {err}")
+                    log.warning("skipped message: %s", str(err)[:500])
+                try:  # the skip path itself must never take the monitor down
+                    from dashboards.training import log_monitor_warning
+
+                    self._set_time(self.latest_step())
+                    log_monitor_warning(self._rec, f"skipped {item[1]}: {str(err)[:500]}")
+                except Exception as again:  # noqa: BLE001
+                    log.warning("could not record the skipped message: %s", str(again)[:200])
         self._send_blueprint()
         return item is not None
 

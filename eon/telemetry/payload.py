@@ -112,9 +112,13 @@ def decode_arrays(data: bytes, source: str = "payload") -> tuple[dict, dict[str,
 # ------------------------------------------------------------------ message checks
 
 
+MAX_INT = 2**53  # steps, epochs, counts: far beyond any run, and exact in a float and in rerun's int64
+
+
 def check_int(value: Any, what: str, source: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise ValueError(f"{source}: {what} must be a non-negative integer, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= value <= MAX_INT:
+        shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:40] + "..."
+        raise ValueError(f"{source}: {what} must be an integer in [0, 2^53], got {shown}")
     return int(value)
 
 

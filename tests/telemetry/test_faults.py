@@ -109,6 +109,9 @@ def test_monitor_skips_every_kind_of_malformed_message_and_goes_on(tmp_path):
                                         {k: v for k, v in good_boxes.items() if k != "points"})),
         ("eon/j/0/boxes", b""),
         ("eon/j/x/metrics", b'{"step": 1, "epoch": 0, "metrics": {"loss": 1.0}}'),  # rank not a number
+        # issue 28 item 14: a step past int64 killed the monitor (OverflowError, raised again on the skip path)
+        ("eon/j/0/metrics", b'{"step": 9223372036854775808, "epoch": 0, "metrics": {"loss": 1.0}}'),
+        ("eon/j/0/status", b'{"step": 99999999999999999999999, "epoch": 0}'),
     ]
     try:
         pump(monitor, lambda: monitor.streams.get(("j", 0), {}).get("alive"))
@@ -131,5 +134,5 @@ def test_monitor_skips_every_kind_of_malformed_message_and_goes_on(tmp_path):
     assert rows["/scene/j/0/gt"][0]["step"] == 3
     skipped = texts(rows, "/monitor/log")
     assert len(skipped) == len(junk)
-    for needle in ("not a number", "non-negative integer", "unknown class", "NaN", "lacks arrays", "eon/j/x"):
+    for needle in ("not a number", "integer in [0, 2^53]", "unknown class", "NaN", "lacks arrays", "eon/j/x"):
         assert any(needle in text for text in skipped), (needle, skipped)
