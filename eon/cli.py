@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -125,6 +126,13 @@ def cmd_train(args) -> int:
         if telemetry is not None:
             telemetry.close()
         cleanup_distributed()  # a torchrun worker leaves its process group before it exits
+    if summary.get("stopped_by_signal"):
+        # reached when the signal's own handler does nothing (a parent that ignores SIGINT):
+        # say so and fail, never report a stopped run as done (issue 28 item 17)
+        number = int(summary["stopped_by_signal"])
+        print(f"stopped by signal {signal.Signals(number).name} after {summary['step']} steps; the last "
+              f"checkpoint is in {run_dir} (continue with --resume)", file=sys.stderr)
+        return 128 + number
     print(f"trained {summary['step']} steps; run directory {run_dir}")
     return 0
 

@@ -3,6 +3,7 @@ the user-data layout (`eon.data.readers.custom`: ``<scene>.txt``, one box per li
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from eon.data.readers.custom import boxes_to_scene, default_classes_file, read_classes, read_labels
@@ -21,6 +22,9 @@ def evaluate_label_folders(predictions_dir, labels_dir, classes_file=None, up_ax
     for folder in (predictions_dir, labels_dir):
         if not folder.is_dir():
             raise ValueError(f"{folder}: folder does not exist")
+    if os.path.samefile(predictions_dir, labels_dir):  # hard/symbolic links count
+        raise ValueError(f"{predictions_dir}: the predictions folder is the labels folder ({labels_dir}); "
+                         "scoring labels against themselves says nothing")
     classes, _ = read_classes(classes_file if classes_file is not None else default_classes_file(labels_dir))
     predicted = {p.stem: p for p in sorted(predictions_dir.glob("*.txt")) if not p.name.startswith(".")}
     if not predicted:

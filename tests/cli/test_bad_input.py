@@ -195,3 +195,20 @@ def test_a_binary_config_file_is_named(tmp_path, capsys):
     assert main(["train", str(config), "--out", str(tmp_path / "run")]) == 2
     line = one_error_line(capsys, "train")
     assert "model.yaml: not a YAML text file (byte 9 is 0x96, not UTF-8)" in line
+
+
+def test_a_training_stopped_by_a_signal_exits_non_zero(tmp_path, monkeypatch, capsys):
+    # issue 28 item 17: with SIGINT ignored by the parent, the trainer stops at the signal but the
+    # re-raised signal does nothing; `eon train` printed "trained 6 steps" and exited 0
+    import signal
+
+    import eon.pipeline
+    from eon.cli import main
+
+    monkeypatch.setattr(eon.pipeline, "train", lambda *a, **k: {"step": 6, "stopped_by_signal": int(signal.SIGINT)})
+    code = main(["train", "procedural_votenet", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert code == 128 + signal.SIGINT
+    assert "stopped by signal SIGINT after 6 steps" in err and "--resume" in err
+    monkeypatch.setattr(eon.pipeline, "train", lambda *a, **k: {"step": 12, "stopped_by_signal": None})
+    assert main(["train", "procedural_votenet", "--out", str(tmp_path / "run")]) == 0

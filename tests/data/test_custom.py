@@ -351,3 +351,14 @@ def test_the_custom_configs_need_only_data_root(dataset, tmp_path):
     unprepared = load_experiment("custom_votenet", [f"data.root={root}"])
     with pytest.raises(ValueError, match=rf"{root}: no dataset.json; is it a folder written by `eon prepare custom`\?"):
         build_model(unprepared)
+
+
+def test_scoring_a_labels_folder_against_itself_is_refused(dataset, tmp_path):
+    # issue 28 item 16: `eon eval --predictions D --labels D` scored 100 mAP silently
+    root, _ = dataset
+    labels = root / "labels"
+    link = tmp_path / "same"
+    link.symlink_to(labels, target_is_directory=True)
+    for predictions in (labels, link):
+        with pytest.raises(ValueError, match="the predictions folder is the labels folder"):
+            evaluate_label_folders(predictions, labels)
