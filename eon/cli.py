@@ -84,15 +84,41 @@ def check_output_paths(args) -> None:
                 raise ValueError(f"{flag} {value}: {target if target.is_dir() else target.parent} is not writable")
 
 
-def _refuse_overwriting_inputs(args, outputs: tuple[str, ...], inputs: tuple[str, ...]) -> None:
-    """ValueError when an output flag names the same file as an input (which it would destroy)."""
-    given = {name: Path(getattr(args, name)).resolve() for name in inputs if getattr(args, name, None)}
+# the flags of each command that name files or folders it reads (positional arguments included)
+INPUT_PATHS = {"eval": ("config", "checkpoint", "predictions", "labels", "classes"),
+               "predict": ("input", "checkpoint", "config", "calib"),
+               "prepare": ("scans", "scan2cad", "splits", "points", "labels", "classes"),
+               "show": ("dataset",), "train": ("config",), "launch": ("config",)}
+
+
+def refuse_outputs_over_inputs(args) -> None:
+    """ValueError when an output flag would destroy an input: the same file (hard and symbolic
+    links count), a folder containing an input, or an existing file inside an input folder.
+    One check for every command (issue 28: `predict DIR --ply DIR`, `eval --out CHECKPOINT`,
+    `prepare custom --out` over the points folder each destroyed their input)."""
+    outputs = OUTPUT_FILES.get(args.command, ()) + OUTPUT_DIRS.get(args.command, ())
+    inputs = {name: Path(getattr(args, name)) for name in INPUT_PATHS.get(args.command, ())
+              if isinstance(getattr(args, name, None), str) and Path(getattr(args, name)).exists()}
     for out in outputs:
         value = getattr(args, out, None)
-        for name, path in given.items():
-            if value and Path(value).resolve() == path:
-                what = "the input cloud" if name == "input" else f"the --{name.replace('_', '-')} file"
-                raise ValueError(f"--{out} {value} is {what}: refusing to overwrite it")
+        if not value:
+            continue
+        target = Path(value)
+        for name, source in inputs.items():
+            kind = "folder" if source.is_dir() else "file"
+            what = {"input": f"the input {'cloud' if kind == 'file' else 'folder'}", "dataset": "the dataset",
+                    "config": "the config file"}.get(
+                name, f"the --{name.replace('_', '-')} {kind} ({source})")
+            flag = f"--{out.replace('_', '-')} {value}"
+            if target.exists() and os.path.samefile(target, source):
+                raise ValueError(f"{flag} is {what}: refusing to overwrite it")
+            if source.resolve().is_relative_to(target.resolve()):
+                raise ValueError(f"{flag} contains {what}: writing there could overwrite it; choose another folder")
+            if source.is_dir() and target.is_file() and target.resolve().is_relative_to(source.resolve()):
+                raise ValueError(f"{flag} is a file inside {what}: refusing to overwrite an input")
+    if args.command == "example-data" and Path(args.out).is_dir() and any(Path(args.out).iterdir()):
+        raise ValueError(f"--out {args.out} is not empty: example-data writes a whole dataset (classes.txt, "
+                         "points/, labels/, splits) and would overwrite what is there; give a new or empty folder")
 
 
 def _experiment(args):
@@ -210,7 +236,6 @@ def cmd_predict(args) -> int:
                    if getattr(args, name) is not None]
         print(f"predicted {len(done)} scenes ({len(failed)} failed); wrote {', '.join(written)}")
         return 1 if failed else 0
-    _refuse_overwriting_inputs(args, ("out", "rrd", "ply"), ("input", "checkpoint", "config", "calib"))
     predict_file(args.checkpoint, args.input, out=args.out, config=args.config, rrd=args.rrd, ply=args.ply,
                  overrides=args.overrides, score_threshold=args.score_threshold, num_features=args.features,
                  calib=args.calib, label_2=args.label_2, labels=args.labels)
@@ -423,6 +448,7 @@ def main(argv: list[str] | None = None) -> int:
         args.overrides = list(args.overrides) + extra
     try:
         check_output_paths(args)
+        refuse_outputs_over_inputs(args)
         return int(args.func(args) or 0)
     except (ValueError, FileNotFoundError) as err:
         # user-fixable input: configs (ConfigError), checkpoints (CheckpointError), files, shapes,

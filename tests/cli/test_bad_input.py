@@ -212,3 +212,38 @@ def test_a_training_stopped_by_a_signal_exits_non_zero(tmp_path, monkeypatch, ca
     assert "stopped by signal SIGINT after 6 steps" in err and "--resume" in err
     monkeypatch.setattr(eon.pipeline, "train", lambda *a, **k: {"step": 12, "stopped_by_signal": None})
     assert main(["train", "procedural_votenet", "--out", str(tmp_path / "run")]) == 0
+
+
+def test_no_output_may_destroy_an_input(tmp_path, capsys):
+    # issue 28 items 7-10, one check for every command: the same file, a folder containing an
+    # input, or an existing file inside an input folder is refused before any work
+    from eon.cli import main
+
+    checkpoint = tmp_path / "model.pt"
+    checkpoint.write_bytes(b"weights")
+    labels, predictions = tmp_path / "labels", tmp_path / "predictions"
+    for folder in (labels, predictions):
+        folder.mkdir()
+        (folder / "room_000.txt").write_text("chair 0 0 0 1 1 1 0\n")
+    clouds = tmp_path / "clouds"
+    clouds.mkdir()
+    (clouds / "room_000.ply").write_bytes(b"ply")
+    link = tmp_path / "link.pt"
+    link.symlink_to(checkpoint)
+    cases = [
+        (["eval", "procedural_votenet", "--checkpoint", str(checkpoint), "--out", str(link)], "is the --checkpoint file"),
+        (["eval", "--predictions", str(predictions), "--labels", str(labels), "--out", str(labels / "room_000.txt")],
+         "is a file inside the --labels folder"),
+        (["predict", str(clouds), "--checkpoint", str(checkpoint), "--labels", str(tmp_path)], "contains the input folder"),
+        (["predict", str(clouds), "--checkpoint", str(checkpoint), "--ply", str(clouds)], "is the input folder"),
+        (["prepare", "custom", "--points", str(clouds), "--labels", str(labels), "--out", str(clouds)],
+         "is the --points folder"),
+        (["prepare", "custom", "--points", str(clouds), "--labels", str(labels), "--out", str(tmp_path)],
+         "contains the --points folder"),
+        (["example-data", "--out", str(labels)], "is not empty"),
+    ]
+    for argv, message in cases:
+        assert main(argv) == 2, argv
+        assert message in capsys.readouterr().err, (argv, message)
+    assert checkpoint.read_bytes() == b"weights" and (clouds / "room_000.ply").read_bytes() == b"ply"
+    assert (labels / "room_000.txt").read_text() == "chair 0 0 0 1 1 1 0\n"
