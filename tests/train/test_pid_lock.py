@@ -39,8 +39,8 @@ def test_racing_processes_never_hold_the_lock_together(tmp_path):
 def test_a_live_holder_keeps_it_and_a_dead_ones_lock_is_taken_over(tmp_path):
     lock = tmp_path / "run.lock"
     context = mp.get_context("spawn")
-    ready, done = context.Event(), context.Event()
-    holder = context.Process(target=_hold_until, args=(str(lock), ready, done))
+    ready = context.Event()
+    holder = context.Process(target=_hold_until_killed, args=(str(lock), ready))
     holder.start()
     assert ready.wait(30)
     assert not take_pid_lock(lock)  # held by a live process
@@ -52,10 +52,11 @@ def test_a_live_holder_keeps_it_and_a_dead_ones_lock_is_taken_over(tmp_path):
     assert take_pid_lock(lock)  # this process holds it: taken again
     release_pid_lock(lock)
     assert not lock.exists()
-    done.set()
 
 
-def _hold_until(path, ready, done):
+def _hold_until_killed(path, ready):
+    # sleeps rather than waiting on a shared event: a process killed inside an event's wait can
+    # leave the event's lock taken, and the parent would then block on it forever
     assert take_pid_lock(Path(path))
     ready.set()
-    done.wait(60)
+    time.sleep(60)
