@@ -41,6 +41,7 @@ from eon.data.readers.custom import (
     points_to_scene,
     scale_problem,
     write_labels,
+    written_unchanged,
 )
 from eon.data.readers.kitti import fov_mask, read_calib
 from eon.data.io.pointcloud import read_point_cloud, write_box_wireframes_ply
@@ -241,7 +242,7 @@ def _predict_one(experiment, detector, input, out, rrd, ply, labels, score_thres
         header = (f"{PREDICTIONS_HEADER[2:]} CLASS CX CY CZ DX DY DZ YAW SCORE; frame: {frame}; "
                   f"input {input}; checkpoint {checkpoint}")
         result["labels"] = str(write_labels(label_file, in_file_frame["boxes"], detections["labels"], names,
-                                            detections["scores"], header=header))
+                                            detections["scores"], header=header, checksum=True))
     text = json.dumps(result, indent=2)
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
@@ -264,6 +265,10 @@ def _refuse_overwriting_labels(path: Path) -> None:
         if not first.startswith(PREDICTIONS_HEADER):
             raise ValueError(f"{path} exists and was not written by eon predict (labels?): refusing to overwrite "
                              "it; give --labels another folder")
+        if not written_unchanged(path):
+            raise ValueError(f"{path} was edited since eon predict wrote it (its lines no longer match the hash in "
+                             "its header): refusing to overwrite the edits; give --labels another folder, or "
+                             "delete the file to predict it again")
 
 
 def _calib_beside(input) -> Path:

@@ -178,6 +178,16 @@ def test_model_eval_and_bad_inputs_on_the_loop(loop, predictions, capsys):
         assert len(err) == 1 and err[0].startswith(f"eon {argv[0]}: error: "), err
         return err[0]
 
+    # predicting into the folder again replaces its own files; a hand-edited one is refused, naming it
+    assert main(["predict", str(loop["m"] / "points"), "--checkpoint", str(loop["checkpoint"]), "--labels", str(folder)]) == 0
+    capsys.readouterr()
+    edited = folder / "room_001.txt"
+    edited.write_text(edited.read_text() + "chair 0.5 0.5 0.4 0.5 0.5 0.8 0.0 1\n")
+    kept = {p.name: p.read_text() for p in folder.iterdir()}
+    line = one_line(["predict", str(loop["m"] / "points"), "--checkpoint", str(loop["checkpoint"]), "--labels", str(folder)])
+    assert f"{edited} was edited since eon predict wrote it" in line and "refusing to overwrite the edits" in line
+    assert {p.name: p.read_text() for p in folder.iterdir()} == kept
+
     labels = loop["m"] / "labels"
     before = {p.name: p.read_text() for p in labels.iterdir()}
     line = one_line(["predict", str(loop["m"] / "points"), "--checkpoint", str(loop["checkpoint"]), "--labels", str(labels)])
@@ -191,4 +201,4 @@ def test_model_eval_and_bad_inputs_on_the_loop(loop, predictions, capsys):
                      "--out", str(loop["run"].with_name("other"))])
     assert "data.custom.units='mm' but" in line and "was prepared with 'm'" in line
     line = one_line(["train", "custom_votenet", "data.root=" + str(loop["m"]), "--out", str(loop["run"].with_name("x"))])
-    assert f"{loop['m']}: no dataset.json; is it a folder written by `eon prepare custom`?" in line
+    assert f"{loop['m']}: no dataset.json: not a folder written by `eon prepare custom`, or its prepare did not finish" in line

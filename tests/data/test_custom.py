@@ -349,7 +349,7 @@ def test_the_custom_configs_need_only_data_root(dataset, tmp_path):
     with pytest.raises(ConfigError, match="model.num_classes=10 but data.custom.classes has 2 classes"):
         load_experiment("custom_votenet", ["data.custom.classes=[a,b]", "data.custom.mean_sizes=[[1,1,1],[1,1,1]]"])
     unprepared = load_experiment("custom_votenet", [f"data.root={root}"])
-    with pytest.raises(ValueError, match=rf"{root}: no dataset.json; is it a folder written by `eon prepare custom`\?"):
+    with pytest.raises(ValueError, match=rf"{root}: no dataset.json: not a folder written by `eon prepare custom`, or its prepare did not finish"):
         build_model(unprepared)
 
 
@@ -362,3 +362,69 @@ def test_scoring_a_labels_folder_against_itself_is_refused(dataset, tmp_path):
     for predictions in (labels, link):
         with pytest.raises(ValueError, match="the predictions folder is the labels folder"):
             evaluate_label_folders(predictions, labels)
+
+
+def test_a_byte_order_mark_is_not_part_of_the_first_line(dataset, tmp_path):
+    root, _ = dataset  # what Windows Notepad writes in front of classes, labels and split files
+    (root / "classes.txt").write_text("\ufeff# my classes\nchair\ntable 2-fold\nlamp round\n", encoding="utf-8")
+    assert read_classes(root / "classes.txt") == (CLASSES, ("none", "2-fold", "round"))
+    label = root / "labels" / "a.txt"
+    label.write_text("\ufeff" + label.read_text(), encoding="utf-8")
+    assert read_labels(label, CLASSES).labels.tolist() == [0, 1]
+    (root / "val.txt").write_text("\ufeffb\n", encoding="utf-8")
+    out = tmp_path / "prep"
+    report = _prepare(root, out)
+    assert not report.problems and report.splits == {"val": 1, "train": 2}
+    assert json.loads((out / "dataset.json").read_text())["classes"] == list(CLASSES)
+
+
+def test_a_prepare_killed_half_way_leaves_no_dataset_to_train_on(dataset, tmp_path, monkeypatch):
+    import eon.data.readers.custom as custom
+
+    root, _ = dataset
+    out = tmp_path / "prep"
+    _prepare(root, out)
+    (root / "classes.txt").write_text("table 2-fold\nchair\nlamp round\n")  # another class order
+    real, calls = custom._prepare_scene, []
+
+    def killed_at_the_second_scene(*args):
+        calls.append(args[0])
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args)
+
+    monkeypatch.setattr(custom, "_prepare_scene", killed_at_the_second_scene)
+    with pytest.raises(KeyboardInterrupt):
+        _prepare(root, out)
+    # scene a holds the new class order, b and c the old one: nothing may train on that
+    with pytest.raises(ValueError, match="no dataset.json: .* or its prepare did not finish"):
+        CustomDataset(out)
+    assert not (out / custom.PREPARE_LOCK).exists()
+    monkeypatch.setattr(custom, "_prepare_scene", real)
+    report = _prepare(root, out)
+    assert report.skipped == ["a"] and report.written == ["b", "c"]
+    assert json.loads((out / "dataset.json").read_text())["classes"] == ["table", "chair", "lamp"]
+    assert CustomDataset(out)[1]["gt", "labels"].tolist() == [1, 0]
+
+
+def test_two_prepares_into_one_folder_are_refused(dataset, tmp_path):
+    import subprocess
+    import sys
+
+    root, _ = dataset
+    out = tmp_path / "prep"
+    out.mkdir()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from eon.train.trainer import take_pid_lock; "
+         f"assert take_pid_lock(__import__('pathlib').Path({str(out / '.prepare.lock')!r})); "
+         "print('held', flush=True); time.sleep(60)"],
+        stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[2])
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(ValueError, match=rf"{out}: another `eon prepare custom` \(pid {holder.pid}\) is writing"):
+            _prepare(root, out)
+        assert sorted(p.name for p in out.iterdir()) == [".prepare.lock"]
+    finally:
+        holder.kill()
+        holder.wait(10)
+    assert _prepare(root, out).written == ["a", "b", "c"]  # the killed holder's lock is taken over

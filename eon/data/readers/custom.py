@@ -50,6 +50,7 @@ from eon.data.readers.prepare import _readable_cache, progress_line, write_cache
 from eon.data.readers.scan2cad import prepared_scenes, read_cache
 from eon.data.readers.scannet import instance_from_boxes
 from eon.data.schema import make_scene
+from eon.train.trainer import release_pid_lock, take_pid_lock
 
 SYMMETRY_WORDS = {"none": SYMMETRY_NONE, "2-fold": SYMMETRY_TWO_FOLD, "4-fold": SYMMETRY_FOUR_FOLD,
                   "round": SYMMETRY_INFINITE}
@@ -58,6 +59,7 @@ SPLITS = ("train", "val", "test")
 COLUMNS = ("class", "cx", "cy", "cz", "dx", "dy", "dz", "yaw", "score")
 CACHE_KEYS = ("points", "features", "instance", "boxes", "labels", "symmetry", "fingerprint")
 INFO_FILE = "dataset.json"
+PREPARE_LOCK = ".prepare.lock"  # held in --out while `prepare_custom` writes it
 PREDICTIONS_HEADER = "# eon predict:"  # first line of every label file `eon predict` writes
 
 
@@ -94,7 +96,7 @@ def _line_of(path: Path, name: str) -> int:
 def _lines(path: Path, what: str):
     """(line number, tokens) of the non-blank, non-comment lines of a text file."""
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a BOM (Windows editors) is not part of line 1
     except FileNotFoundError:
         raise ValueError(f"{path}: no such {what}") from None
     except UnicodeDecodeError as err:
@@ -167,19 +169,39 @@ def _label_problem(tokens: list[str], classes, need_scores: bool) -> str | None:
     return None
 
 
-def write_labels(path, boxes, labels, classes, scores=None, header: str | None = None) -> Path:
+def write_labels(path, boxes, labels, classes, scores=None, header: str | None = None, checksum: bool = False
+                 ) -> Path:
     """Write boxes [K,7] (the file's frame) with class indices ``labels`` [K] (and ``scores`` [K])
-    as a label file; ``header`` (without ``#``) is written first as a comment."""
+    as a label file; ``header`` (without ``#``) is written first as a comment, ending with the
+    box lines' hash (`CHECKSUM_MARK`) when ``checksum``, so `written_unchanged` can tell later
+    whether anyone edited them."""
     path = Path(path)
     boxes = np.asarray(boxes, np.float64).reshape(-1, 7)
     labels = np.asarray(labels, np.int64).reshape(-1)
-    lines = [f"# {header}"] if header else []
+    lines = []
     for k, (box, label) in enumerate(zip(boxes.tolist(), labels.tolist())):
         line = " ".join([classes[label], *(f"{v:.6f}" for v in box)])
         lines.append(line if scores is None else f"{line} {float(scores[k]):.9g}")  # 9 digits: float32 exactly
+    body = "".join(f"{line}\n" for line in lines)
+    if checksum:
+        header = f"{header or ''}{CHECKSUM_MARK}{hashlib.sha1(body.encode()).hexdigest()}"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n" if lines else "")
+    path.write_text((f"# {header}\n" if header else "") + body)
     return path
+
+
+CHECKSUM_MARK = "; content sha1 "  # ends the header line of a label file written with checksum=True
+
+
+def written_unchanged(path) -> bool:
+    """Whether the label file ``path`` still holds exactly what `write_labels(..., checksum=True)`
+    wrote: its header's hash matches the lines below it (False for any edit, or no hash)."""
+    data = Path(path).read_bytes()
+    first, _, body = data.partition(b"\n")
+    mark = CHECKSUM_MARK.encode()
+    if mark not in first:
+        return False
+    return first.rsplit(mark, 1)[1].strip().decode("ascii", "replace") == hashlib.sha1(body).hexdigest()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -355,6 +377,23 @@ def prepare_custom(points_dir, labels_dir, out_dir, classes_file=None, splits_di
     splits, report.split_source = _read_splits(splits_dir, scenes, report.problems)
 
     out_dir.mkdir(parents=True, exist_ok=True)
+    lock = out_dir / PREPARE_LOCK
+    if not take_pid_lock(lock):
+        holder = lock.read_text().strip() if lock.is_file() else "?"
+        raise ValueError(f"{out_dir}: another `eon prepare custom` (pid {holder or '?'}) is writing this folder; "
+                         "wait for it to finish, or give another --out")
+    try:
+        return _prepare_into(out_dir, scenes, clouds, label_files, classes, symmetry, splits, report, up_axis,
+                             units, bin_features, progress)
+    finally:
+        release_pid_lock(lock)
+
+
+def _prepare_into(out_dir: Path, scenes, clouds, label_files, classes, symmetry, splits, report, up_axis, units,
+                  bin_features, progress) -> CustomPrepareReport:
+    """`prepare_custom`'s writing part, under its lock. dataset.json goes first and comes back
+    last: a run killed half way (scenes of two class lists, say) leaves no folder to train on."""
+    (out_dir / INFO_FILE).unlink(missing_ok=True)
     options = {"up_axis": up_axis, "units": units, "bin_features": bin_features,
                "classes": list(classes), "symmetry": list(symmetry)}
     scale_flags = []
@@ -499,7 +538,8 @@ def read_dataset_info(root) -> dict:
     """``<root>/dataset.json`` written by `prepare_custom`, checked; ValueError naming the file."""
     path = Path(root) / INFO_FILE
     if not path.is_file():
-        raise ValueError(f"{root}: no {INFO_FILE}; is it a folder written by `eon prepare custom`?")
+        raise ValueError(f"{root}: no {INFO_FILE}: not a folder written by `eon prepare custom`, or its "
+                         "prepare did not finish; run `eon prepare custom` (again)")
     try:
         info = json.loads(path.read_text())
         classes, sizes = list(info["classes"]), np.asarray(info["mean_sizes"], np.float64)
