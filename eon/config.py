@@ -24,21 +24,87 @@ class ConfigError(ValueError):
     """A config problem, with the file and the dotted key it is about."""
 
 
-class _NoAliasLoader(yaml.SafeLoader):
-    """yaml.SafeLoader without aliases: a config never needs them, and a few hundred bytes of
-    nested aliases expand to gigabytes (a "billion laughs" file hung `eon eval` for a minute)."""
+MAX_DEPTH = 32  # nesting of config mappings / lists (the shipped configs use 5)
+
+
+class _ConfigLoader(yaml.SafeLoader):
+    """yaml.SafeLoader for configs: no aliases (a few hundred bytes of nested aliases expand to
+    gigabytes: a "billion laughs" file hung `eon eval` for a minute), no duplicate keys (the
+    first ``train:`` section was dropped silently), nesting capped at `MAX_DEPTH` (20,000
+    brackets were a RecursionError), and YAML 1.2's scalars instead of 1.1's (``1e-4`` is a
+    float, ``010`` is ten not eight, ``yes``/``on`` are strings, not true)."""
 
     def compose_node(self, parent, index):
         if self.check_event(yaml.AliasEvent):
             event = self.peek_event()
             raise yaml.composer.ComposerError(None, None, f"YAML aliases (*{event.anchor}) are not allowed in an "
                                               "EON config; write the value out", event.start_mark)
-        return super().compose_node(parent, index)
+        self._depth = getattr(self, "_depth", 0) + 1
+        try:
+            if self._depth > MAX_DEPTH:
+                raise yaml.composer.ComposerError(None, None, f"nested more than {MAX_DEPTH} levels deep",
+                                                  self.peek_event().start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_mapping(self, node, deep=False):
+        seen = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if isinstance(key, (str, int, float, bool)) and key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key {quoted(key)} appears twice (first on line {seen[key] + 1}); "
+                    "merge the two into one", key_node.start_mark)
+            seen[key] = key_node.start_mark.line
+        return super().construct_mapping(node, deep)
+
+
+def _yaml_1_2_scalars(loader: type) -> None:
+    """Replace the loader's bool / int / float resolvers with YAML 1.2 core schema ones."""
+    import re
+
+    loader.yaml_implicit_resolvers = {
+        first: [(tag, regexp) for tag, regexp in resolvers
+                if tag not in ("tag:yaml.org,2002:bool", "tag:yaml.org,2002:int", "tag:yaml.org,2002:float")]
+        for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+    }
+    rules = [
+        ("tag:yaml.org,2002:bool", r"^(?:true|True|TRUE|false|False|FALSE)$", "tTfF"),
+        ("tag:yaml.org,2002:int", r"^(?:[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+)$", "-+0123456789"),
+        ("tag:yaml.org,2002:float",
+         r"^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$",
+         "-+.0123456789"),
+    ]
+    for tag, pattern, first in rules:
+        loader.add_implicit_resolver(tag, re.compile(pattern), list(first))
+
+
+_yaml_1_2_scalars(_ConfigLoader)
+
+
+def _construct_int(loader, node):
+    text = loader.construct_scalar(node)
+    if text.startswith(("0o", "0x")):
+        return int(text, 0)
+    return int(text, 10)  # leading zeros are decimal
+
+
+_ConfigLoader.add_constructor("tag:yaml.org,2002:int", _construct_int)
 
 
 def parse_yaml(text: str):
-    """Parse config YAML (safe types only, no aliases)."""
-    return yaml.load(text, Loader=_NoAliasLoader)  # noqa: S506 - a SafeLoader subclass
+    """Parse config YAML (`_ConfigLoader`: safe types, YAML 1.2 scalars, no aliases or duplicate keys)."""
+    return yaml.load(text, Loader=_ConfigLoader)  # noqa: S506 - a SafeLoader subclass
+
+
+def yaml_problem(err: yaml.YAMLError) -> str:
+    """One line for a YAML error: what, and where (line and column, counted from 1)."""
+    mark = getattr(err, "problem_mark", None) or getattr(err, "context_mark", None)
+    what = getattr(err, "problem", None) or str(err).splitlines()[0]
+    context = getattr(err, "context", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    return f"{what}{f' ({context})' if context else ''}{where}"
 
 
 def quoted(value, limit: int = 80) -> str:
@@ -56,7 +122,7 @@ def load_yaml(path: str | Path) -> dict:
     except UnicodeDecodeError as err:
         raise ConfigError(f"{path}: not a YAML text file (byte {err.start} is 0x{err.object[err.start]:02x}, not UTF-8)") from None
     except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML: {err}") from None
+        raise ConfigError(f"{path}: not valid YAML: {yaml_problem(err)}") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -69,21 +135,27 @@ def apply_overrides(data: dict, overrides: list[str], source: str = "command lin
     data = _deep_copy(data)
     for item in overrides:
         if "=" not in item:
-            raise ConfigError(f"{source}: override {item!r} is not of the form key=value")
+            raise ConfigError(f"{source}: override {quoted(item)} is not of the form key=value")
         key, raw = item.split("=", 1)
         parts = key.strip().split(".")
         if not all(parts):
-            raise ConfigError(f"{source}: override {item!r} has an empty key")
+            raise ConfigError(f"{source}: override {quoted(item)} has an empty key")
+        if len(parts) > MAX_DEPTH:
+            raise ConfigError(f"{source}: override {quoted(item)}: a key of {len(parts)} levels (configs have "
+                              f"at most {MAX_DEPTH})")
         try:
             value = parse_yaml(raw) if raw.strip() else None
         except yaml.YAMLError as err:
-            raise ConfigError(f"{source}: override {item!r}: value is not valid YAML: {err}") from None
+            raise ConfigError(f"{source}: override {quoted(item)}: value is not valid YAML: {yaml_problem(err)}") from None
         node = data
         for part in parts[:-1]:
             child = node.setdefault(part, {})
             if not isinstance(child, dict):
                 raise ConfigError(f"{source}: override {item!r}: {part!r} is not a section")
             node = child
+        if isinstance(node.get(parts[-1]), dict) and not isinstance(value, dict):
+            raise ConfigError(f"{source}: override {quoted(item)}: {key.strip()!r} is a section, not a value; "
+                              f"set its keys ({key.strip()}.NAME=VALUE)")
         node[parts[-1]] = value
     return data
 

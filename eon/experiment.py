@@ -17,7 +17,7 @@ from typing import Literal
 
 import torch
 
-from eon.config import ConfigError, apply_overrides, from_dict, load_yaml, to_dict
+from eon.config import MAX_DEPTH, ConfigError, apply_overrides, from_dict, load_yaml, quoted, to_dict
 from eon.data.datasets import DATASETS, Transformed, dataset_kind
 from eon.models import DEFAULT_FAMILY, FAMILIES, family_name
 from eon.models.votenet.config import VoteNetConfig, VoteNetLossConfig
@@ -25,6 +25,9 @@ from eon.telemetry.config import TelemetryConfig
 from eon.train.trainer import TrainConfig
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+# the largest input a config may ask for: 2^22 points (ScanNet rooms are 50k-500k, a KITTI sweep 120k)
+MAX_POINTS = 2**22
+MAX_OBJECTS = 4096
 
 
 @dataclass
@@ -137,6 +140,9 @@ class DataConfig:
     def __post_init__(self):
         if self.num_points < 1 or self.max_objects < 1:
             raise ValueError("num_points and max_objects must be >= 1")
+        if self.num_points > MAX_POINTS or self.max_objects > MAX_OBJECTS:
+            raise ValueError(f"num_points must be <= {MAX_POINTS:,} and max_objects <= {MAX_OBJECTS:,} (got "
+                             f"{self.num_points:,}, {self.max_objects:,}): a detector's input is a sample of the scene")
         kind = dataset_kind(self.dataset)
         if kind.needs_root and not self.root:
             raise ValueError(f"dataset {self.dataset!r} needs data.root (the dataset folder or file)")
@@ -251,9 +257,15 @@ def load_config_tree(path: Path, seen: tuple = ()) -> dict:
     if not isinstance(base, str):
         raise ConfigError(f"{path}: 'base' must be the name of another config, got {base!r}")
     relative = path.parent / base
-    base_path = relative if relative.is_file() else resolve_config_path(base)
+    try:
+        base_path = relative if relative.is_file() else resolve_config_path(base)
+    except ConfigError:
+        raise ConfigError(f"{path}: base {quoted(base)} not found (neither {relative} nor a shipped config; "
+                          "see `eon configs`)") from None
     if base_path.resolve() in seen:
         raise ConfigError(f"{path}: 'base' chain loops back to {base_path}")
+    if len(seen) >= MAX_DEPTH:
+        raise ConfigError(f"{path}: 'base' chain more than {MAX_DEPTH} files deep")
     return _merge(load_config_tree(base_path, seen + (path.resolve(),)), data)
 
 

@@ -167,3 +167,48 @@ def test_a_huge_bad_value_is_quoted_short(tmp_path):
     with pytest.raises(ConfigError, match=r"'train.epochs' must be int, got 'xxx.*\.\.\. \(100002 characters\)") as err:
         load_experiment(bad)
     assert len(str(err.value)) < 500
+
+
+def test_scalars_are_read_as_yaml_1_2():
+    # YAML 1.1 refused 1e-4 as a float, read 010 as octal 8 and yes as true (issue 28)
+    assert load_experiment("procedural_votenet", ["train.lr=1e-4"]).train.lr == 1e-4
+    assert load_experiment("procedural_votenet", ["train.epochs=010"]).train.epochs == 10
+    with pytest.raises(ConfigError, match=r"'train.amp' must be bool, got 'yes'"):
+        load_experiment("procedural_votenet", ["train.amp=yes"])
+    assert load_experiment("procedural_votenet", ["train.amp=false"]).train.amp is False
+
+
+@pytest.mark.parametrize("text, problem", [
+    ("train: {lr: 0.1}\ntrain: {epochs: 2}\n", r"key 'train' appears twice \(first on line 2\); merge the two into one at line 3"),
+    ("description: " + "[" * 5000 + "]" * 5000 + "\n", r"nested more than 32 levels deep at line 2"),
+    ("train:\n  lr: [1, 2\n", r"not valid YAML: expected ',' or '\]', but got .* at line 4, column 1$"),
+])
+def test_bad_yaml_is_one_line_naming_the_file_and_line(tmp_path, text, problem):
+    config = tmp_path / "bad.yaml"
+    config.write_text("base: procedural_votenet\n" + text)
+    with pytest.raises(ConfigError, match=problem) as err:
+        load_experiment(config)
+    assert str(err.value).startswith(f"{config}: ") and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("override, problem", [
+    ("model=", r"override 'model=': 'model' is a section, not a value; set its keys \(model.NAME=VALUE\)"),
+    ("a." * 5000 + "b=1", r"a key of 5001 levels \(configs have at most 32\)"),
+    ("[" * 20000, r"override '\[\[\[.*\.\.\. \(20002 characters\) is not of the form key=value"),
+    ("description=" + "[" * 20000 + "]" * 20000, r"nested more than 32 levels deep"),
+    ("data.num_points=10000000000", r"num_points must be <= 4,194,304"),
+])
+def test_hostile_overrides_are_one_short_error(override, problem):
+    with pytest.raises(ConfigError, match=problem) as err:
+        load_experiment("procedural_votenet", [override])
+    assert len(str(err.value)) < 400
+
+
+def test_a_base_chain_names_the_file_whose_base_is_missing_and_stops_when_too_deep(tmp_path):
+    (tmp_path / "child.yaml").write_text("base: no_such_config\n")
+    with pytest.raises(ConfigError, match=rf"{tmp_path / 'child.yaml'}: base 'no_such_config' not found"):
+        load_experiment(tmp_path / "child.yaml")
+    for i in range(40):  # a 40-file chain (1500 files was a RecursionError)
+        (tmp_path / f"c{i}.yaml").write_text(f"base: c{i + 1}.yaml\n" if i < 39 else "base: procedural_votenet\n")
+    with pytest.raises(ConfigError, match=r"'base' chain more than 32 files deep"):
+        load_experiment(tmp_path / "c0.yaml")
