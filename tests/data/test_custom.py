@@ -428,3 +428,45 @@ def test_two_prepares_into_one_folder_are_refused(dataset, tmp_path):
         holder.kill()
         holder.wait(10)
     assert _prepare(root, out).written == ["a", "b", "c"]  # the killed holder's lock is taken over
+
+
+def test_links_file_names_splits_and_yaws_that_would_mislead_are_named(dataset, tmp_path):
+    import os
+
+    root, clouds = dataset
+    points = root / "points"
+    (points / "gone.ply").symlink_to(tmp_path / "nowhere.ply")
+    (points / "loop.ply").symlink_to(points / "loop.ply")
+    os.close(os.open(os.fsencode(points) + b"/caf\xe9.npy", os.O_CREAT | os.O_WRONLY))  # a Latin-1 name
+    (root / "val.txt").write_text("b\n")
+    (root / "train.txt").write_text("a\nb\nc\n")
+    label = root / "labels" / "c.txt"
+    label.write_text(label.read_text().replace(" 2.000000\n", " 114.591559\n"))  # 2 rad written in degrees
+    report = _prepare(root, tmp_path / "prep")
+    assert report.written == ["a", "b", "c"]  # the other scenes go on
+    assert f"{points / 'gone.ply'}: a broken symbolic link (to {tmp_path / 'nowhere.ply'}: missing, or links that loop)" in report.problems
+    assert any(p.startswith(f"{points / 'loop.ply'}: a broken symbolic link") for p in report.problems)
+    assert f"{points}/caf\\xe9.npy: the file name is not valid UTF-8; rename it" in report.problems
+    assert "1 scene(s) are in both train.txt and val.txt (b): validating on them measures memory, not detection" in report.warnings
+    assert f"{label}:2: yaw 114.591559 is beyond 2 pi: yaw is in radians (degrees?)" in report.warnings
+    assert "warning: 1 scene(s) are in both" in report.summary()
+
+
+def test_split_files_say_why_a_scene_name_with_spaces_cannot_be_listed(dataset, tmp_path):
+    root, _ = dataset
+    (root / "points" / "a.npy").rename(root / "points" / "my room.npy")
+    (root / "labels" / "a.txt").rename(root / "labels" / "my room.txt")
+    (root / "val.txt").write_text("my room\n")
+    report = _prepare(root, tmp_path / "prep")
+    assert (f"{root / 'val.txt'}:1: 2 words (one scene name per line, a name of points/ and labels/; scene names with "
+            "spaces or '#' ('my room') cannot be listed in split files: rename them)") in report.problems
+
+
+def test_millimetre_clouds_with_metre_labels_are_one_line_with_the_units_hint(dataset, tmp_path):
+    root, clouds = dataset
+    write_cloud(root / "points" / "a.npy", clouds["a"] * 1000)
+    report = _prepare(root, tmp_path / "prep")
+    assert report.failed["a"] == [
+        f"{root / 'points' / 'a.npy'}: no box of a.txt has a point inside, and the cloud spans "
+        f"{report.failed['a'][0].split('the cloud spans ')[1].split(' m')[0]} m: is the cloud in millimetres or "
+        "centimetres while the labels are in metres? Give both in one unit (--units mm|cm|m says which)"]

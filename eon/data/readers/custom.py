@@ -120,23 +120,26 @@ class LabelFile:
     scores: np.ndarray
     lines: list[int]
     problems: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
 
 def parse_labels(path, classes, need_scores: bool = False) -> LabelFile:
     """Read a label (or, ``need_scores``, a predictions) file, collecting one problem per bad line."""
     path = Path(path)
-    boxes, labels, scores, lines, problems = [], [], [], [], []
+    boxes, labels, scores, lines, problems, warnings = [], [], [], [], [], []
     for number, tokens in _lines(path, "label file"):
         problem = _label_problem(tokens, classes, need_scores)
         if problem:
             problems.append(f"{path}:{number}: {problem}")
             continue
         boxes.append([float(t) for t in tokens[1:8]])
+        if abs(boxes[-1][6]) > 2 * math.pi and not warnings:
+            warnings.append(f"{path}:{number}: yaw {tokens[7]} is beyond 2 pi: yaw is in radians (degrees?)")
         labels.append(list(classes).index(tokens[0]))
         scores.append(float(tokens[8]) if len(tokens) == 9 else math.nan)
         lines.append(number)
     return LabelFile(np.array(boxes, np.float64).reshape(-1, 7), np.array(labels, np.int64),
-                     np.array(scores, np.float64), lines, problems)
+                     np.array(scores, np.float64), lines, problems, warnings)
 
 
 def read_labels(path, classes, need_scores: bool = False) -> LabelFile:
@@ -277,6 +280,16 @@ def list_clouds(folder, other_files: bool = True) -> tuple[dict[str, Path], list
     for path in sorted(folder.iterdir()):
         if path.name.startswith(".") or path.is_dir():
             continue
+        try:
+            path.name.encode("utf-8")
+        except UnicodeEncodeError:
+            shown = os.fsencode(path.name).decode("utf-8", "backslashreplace")
+            problems.append(f"{folder}/{shown}: the file name is not valid UTF-8; rename it")
+            continue
+        if not path.exists():
+            target = os.readlink(path) if path.is_symlink() else "?"
+            problems.append(f"{path}: a broken symbolic link (to {target}: missing, or links that loop)")
+            continue
         if path.suffix.lower() not in EXTENSIONS:
             if other_files:
                 problems.append(f"{path}: not a point cloud file EON reads ({', '.join(EXTENSIONS)})")
@@ -375,6 +388,10 @@ def prepare_custom(points_dir, labels_dir, out_dir, classes_file=None, splits_di
         raise ValueError(f"{points_dir}, {labels_dir}: no scene has both a point cloud and a label file"
                          + (f" ({report.problems[0]})" if report.problems else ""))
     splits, report.split_source = _read_splits(splits_dir, scenes, report.problems)
+    both = sorted(set(splits.get("train", ())) & set(splits.get("val", ())))
+    if both and "fewer than 5 scenes" not in report.split_source:
+        report.warnings.append(f"{len(both)} scene(s) are in both train.txt and val.txt ({', '.join(both[:3])}"
+                               f"{', ...' if len(both) > 3 else ''}): validating on them measures memory, not detection")
 
     out_dir.mkdir(parents=True, exist_ok=True)
     lock = out_dir / PREPARE_LOCK
@@ -405,7 +422,9 @@ def _prepare_into(out_dir: Path, scenes, clouds, label_files, classes, symmetry,
         if target.exists() and _cache_fingerprint(target) == fingerprint:
             report.skipped.append(scene)
             continue
-        arrays, scene_problems = _prepare_scene(clouds[scene], label_files[scene], classes, symmetry, options)
+        arrays, scene_problems, scene_warnings = _prepare_scene(clouds[scene], label_files[scene], classes,
+                                                                symmetry, options)
+        report.warnings += scene_warnings
         if scene_problems:
             report.failed[scene] = scene_problems
             report.problems += scene_problems
@@ -448,7 +467,11 @@ def _read_splits(splits_dir: Path, scenes: list[str], problems: list[str]) -> tu
         for number, tokens in _lines(path, "split file"):
             if len(tokens) != 1 or tokens[0] not in known:
                 what = f"{len(tokens)} words" if len(tokens) != 1 else f"no scene named {tokens[0]!r}"
-                problems.append(f"{path}:{number}: {what} (one scene name per line, a name of points/ and labels/)")
+                awkward = [s for s in scenes if "#" in s or len(s.split()) != 1]
+                hint = (f"; scene names with spaces or '#' ({awkward[0]!r}) cannot be listed in split files: "
+                        "rename them" if awkward else "")
+                problems.append(f"{path}:{number}: {what} (one scene name per line, a name of points/ and labels/"
+                                f"{hint})")
             elif tokens[0] not in splits[split]:
                 splits[split].append(tokens[0])
     taken = {n for names in splits.values() for n in names}
@@ -476,8 +499,8 @@ def _cache_fingerprint(path: Path) -> str | None:
 
 
 def _prepare_scene(cloud: Path, label_path: Path, classes, symmetry, options: dict):
-    """(cache arrays, problems) of one scene; problems: an unreadable, empty or NaN cloud, bad
-    label lines, boxes without points (the cloud's problem, then every bad line)."""
+    """(cache arrays, problems, warnings) of one scene; problems: an unreadable, empty or NaN
+    cloud, bad label lines, boxes without points (the cloud's problem, then every bad line)."""
     try:
         parsed = parse_labels(label_path, classes)
     except ValueError as err:  # not a text file
@@ -485,17 +508,22 @@ def _prepare_scene(cloud: Path, label_path: Path, classes, symmetry, options: di
     try:
         points, features = read_point_cloud(cloud, num_features=options["bin_features"], units=options["units"])
     except ValueError as err:
-        return None, [str(err), *parsed.problems]
+        return None, [str(err), *parsed.problems], parsed.warnings
     points = points_to_scene(points, options["up_axis"], options["units"])
     boxes = boxes_to_scene(parsed.boxes, options["up_axis"], options["units"]).astype(np.float32)
     instance = instance_from_boxes(points, boxes).numpy()
     counts = np.bincount(instance[instance >= 0], minlength=len(boxes))
     problems = list(parsed.problems)
+    reason = scale_problem(points)
+    if len(boxes) and (counts == 0).all() and reason:
+        return None, problems + [f"{cloud}: no box of {label_path.name} has a point inside, and {reason}: is the "
+                                 "cloud in millimetres or centimetres while the labels are in metres? Give both in "
+                                 "one unit (--units mm|cm|m says which)"], parsed.warnings
     for k in np.flatnonzero(counts == 0):
         problems.append(f"{label_path}:{parsed.lines[k]}: no points of {cloud.name} are inside this "
                         f"{classes[parsed.labels[k]]} box (or only points of a smaller box within it)")
     if problems:
-        return None, problems
+        return None, problems, parsed.warnings
     if features is None:
         features = np.zeros((len(points), 0), np.float32)
     return {
@@ -505,7 +533,7 @@ def _prepare_scene(cloud: Path, label_path: Path, classes, symmetry, options: di
         "boxes": boxes,
         "labels": parsed.labels,
         "symmetry": np.array([SYMMETRY_WORDS[symmetry[c]] for c in parsed.labels], np.int64),
-    }, []
+    }, [], parsed.warnings
 
 
 def _dataset_info(out_dir: Path, scenes: list[str], classes, symmetry, options: dict):
