@@ -113,6 +113,9 @@ def _read_frame(frame: Mapping, is_gt: bool, where: str) -> dict:
         if key != "name" and len(arr) != len(names):
             raise ValueError(f"{where}: {len(names)} names but {len(arr)} rows in {key!r}")
     care = np.array([n != "DontCare" for n in names], dtype=bool)
+    if not is_gt and not care.all():  # a DontCare detection is of no evaluated class: the devkit skips it
+        out = {key: ([n for n, c in zip(names, care) if c] if key == "name" else arr[care]) for key, arr in out.items()}
+        names, care = out["name"], care[care]
     for key in ("bbox", "alpha", *fields):
         if not np.isfinite(out[key]).all():
             raise ValueError(f"{where}: {key!r} contains NaN or inf")

@@ -278,6 +278,17 @@ def test_bad_input_raises_clear_errors():
         kitti_eval(gts, dets * 2)
 
 
+def test_dontcare_detections_with_placeholder_sizes_are_skipped_as_the_devkit_does():
+    gts, dets = perfect(many_objects("Car"))
+    before = kitti_eval(gts, dets)
+    placeholder = {"name": ["DontCare"], "bbox": np.array([[0.0, 0.0, 50.0, 50.0]]), "score": np.array([0.9]),
+                   "alpha": np.array([-10.0]), "location": np.full((1, 3), -1000.0),
+                   "dimensions": np.full((1, 3), -1.0), "rotation_y": np.array([-10.0])}
+    with_dontcare = [{k: (list(v) + placeholder[k] if k == "name" else np.concatenate([np.asarray(v), placeholder[k]]))
+                      if k in placeholder else v for k, v in det.items()} for det in dets]
+    assert kitti_eval(gts, with_dontcare) == before  # it crashed: "box 1 has a size <= 0"
+
+
 def test_table_layout():
     r = kitti_eval(*perfect(many_objects("Car")))
     table = format_kitti_table({"PointRCNN": r, "EON-PointRCNN": r}, metric="3d", ap="AP11").splitlines()
