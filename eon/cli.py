@@ -301,8 +301,25 @@ def cmd_launch(args) -> int:
     return launch(args.nproc, argv, max_restarts=args.max_restarts)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, whose errors say when a file name starting with '-' was read as an option."""
+
+    def parse_known_args(self, args=None, namespace=None):
+        self._given = list(sys.argv[1:] if args is None else args)
+        return super().parse_known_args(args, namespace)
+
+    def error(self, message):
+        from eon.data.io.pointcloud import EXTENSIONS
+
+        dashed = [a for a in getattr(self, "_given", ()) if a.startswith("-") and not a.startswith("--")
+                  and (Path(a).exists() or Path(a).suffix.lower() in (*EXTENSIONS, ".yaml", ".pt"))]
+        if dashed:
+            message += f" ({dashed[0]!r} starts with '-', so it was read as an option: write ./{dashed[0]})"
+        super().error(message)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="eon", description="Rotationally equivariant 3D object detection (EON).")
+    parser = _Parser(prog="eon", description="Rotationally equivariant 3D object detection (EON).")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def config_args(p, checkpoint: str | None = None):

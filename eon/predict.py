@@ -207,6 +207,9 @@ def _predict_one(experiment, detector, input, out, rrd, ply, labels, score_thres
     label_file = Path(labels) / f"{Path(input).stem}.txt" if labels is not None else None
     if label_file is not None:
         _refuse_overwriting_labels(label_file)
+    if num_features is None and Path(input).suffix.lower() == ".bin" and not (outdoor or custom or experiment.data.use_color):
+        raise ValueError(f"{input}: a .bin file does not say how many float32 values follow x y z in each point; "
+                         "give --features F (0 for x y z only; ScanNet-style x y z r g b: 3)")
     if num_features is None:
         num_features = 3 if experiment.data.use_color else (1 if outdoor else custom.bin_features if custom else 0)
     units = custom.units if custom is not None else "m"

@@ -247,3 +247,14 @@ def test_no_output_may_destroy_an_input(tmp_path, capsys):
         assert message in capsys.readouterr().err, (argv, message)
     assert checkpoint.read_bytes() == b"weights" and (clouds / "room_000.ply").read_bytes() == b"ply"
     assert (labels / "room_000.txt").read_text() == "chair 0 0 0 1 1 1 0\n"
+
+
+def test_a_file_name_starting_with_a_dash_gets_the_dot_slash_hint(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    Path("-room.ply").write_bytes(b"ply\n")
+    with pytest.raises(SystemExit) as exit_:
+        main(["predict", "-room.ply", "--checkpoint", "x.pt"])
+    assert exit_.value.code == 2
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert line.startswith("eon predict: error: ") and line.endswith(
+        "('-room.ply' starts with '-', so it was read as an option: write ./-room.ply)")

@@ -54,7 +54,7 @@ def test_checkpoint_stores_the_experiment_config(files):
 
 
 def test_json_boxes_from_each_file_format(files):
-    results = {ext: _predict(files, files[ext]) for ext in ("npy", "bin", "ply")}
+    results = {ext: _predict(files, files[ext], *(["--features", "0"] if ext == "bin" else [])) for ext in ("npy", "bin", "ply")}
     doc = results["npy"]
     assert set(doc) == {"input", "frame", "boxes"} and doc["frame"] == "scene (z up)"
     assert doc["input"] == str(files["npy"])
@@ -125,7 +125,10 @@ def _error(files, input_path, *extra, capsys) -> str:
 def test_bad_inputs_exit_2_with_one_line(files, tmp_path, capsys):
     assert "nothing.npy: no such file" in _error(files, tmp_path / "nothing.npy", capsys=capsys)
     files["points"][:5, :2].tofile(tmp_path / "odd.bin")  # 40 bytes: not a multiple of 12
-    assert "odd.bin: 40 bytes is not a whole number of points" in _error(files, tmp_path / "odd.bin", capsys=capsys)
+    assert "odd.bin: 40 bytes is not a whole number of points" in _error(files, tmp_path / "odd.bin", "--features", "0", capsys=capsys)
+    # a .bin says nothing of its width: an indoor model without colour does not guess (0 ran ScanNet's 6-float .bin as junk)
+    assert (f"{files['bin']}: a .bin file does not say how many float32 values follow x y z in each point; give "
+            "--features F") in _error(files, files["bin"], capsys=capsys)
     bad = files["points"].copy()
     bad[10, 2] = np.nan
     np.save(tmp_path / "nan.npy", bad)
