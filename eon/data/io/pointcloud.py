@@ -4,13 +4,23 @@
 
 | extension | layout | features |
 |---|---|---|
-| ``.ply``, ``.pcd`` | read with open3d | RGB in [0,1] when the file has colours |
+| ``.ply`` | ascii or binary PLY, read in numpy (`eon.data.io.ply`), vertex properties by name | RGB in [0,1] when the vertices have colours |
+| ``.pcd`` | PCD read by its header (`eon.data.io.pcd`): DATA ascii, binary, binary_compressed | RGB in [0,1] from ``rgb``/``rgba`` |
 | ``.bin`` | raw little-endian float32, N x (3 + F), no header (KITTI velodyne style) | the F columns |
 | ``.npy`` | a numpy array [N, >=3] | the columns after x, y, z |
 | ``.npz`` | a numpy archive: its array ``points`` [N, >=3], or its only array | the columns after x, y, z |
 | ``.las``, ``.laz`` | ASPRS LiDAR, read with laspy (``pip install 'eon[las]'``: laspy + lazrs) | RGB in [0,1] when the point format has colours |
 
-Points are in whatever frame the file uses; the detector expects the scene frame (z up, metres).
+PLY: ascii, binary_little_endian or binary_big_endian; colours red/green/blue or diffuse_*,
+8-bit, 16-bit or float. PCD: any FIELDS/SIZE/TYPE/COUNT with float32 or float64 x, y, z; a
+binary_compressed body is decompressed by open3d's tensor reader. open3d's legacy reader is not
+used: it makes up points for a short body and scrambles reordered properties.
+
+Every format is checked: a header that promises more points than the file holds (refused
+before allocating them), an array that looks transposed ([3, N]), a complex or pickled array,
+points that are all the same point, NaN/inf or too distant coordinates are refused with a
+ValueError naming the file. Points are in whatever frame the file uses; the detector expects the
+scene frame (z up, metres).
 `write_box_wireframes_ply` writes boxes as a PLY line set (8 corners, 12 edges per box) that
 MeshLab, CloudCompare or open3d open next to the cloud.
 """
@@ -23,6 +33,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from eon.data.io.pcd import read_pcd
+from eon.data.io.ply import read_ply
 from eon.geometry.boxes import box_corners, validate_boxes
 
 EXTENSIONS = (".ply", ".pcd", ".bin", ".npy", ".npz", ".las", ".laz")
@@ -52,7 +64,14 @@ def load_numpy(path, kind: str = ".npy"):
     try:
         return np.load(path, allow_pickle=False)
     except Exception as err:  # noqa: BLE001 - ValueError, EOFError, zipfile.BadZipFile, ...: a damaged file
+        if _is_pickle_error(err):
+            raise ValueError(f"{path}: holds pickled Python objects (dtype object), which are not read; "
+                             "save a numeric array") from None
         raise ValueError(f"{path}: damaged or truncated {kind} file ({type(err).__name__}: {err})") from None
+
+
+def _is_pickle_error(err: Exception) -> bool:
+    return isinstance(err, ValueError) and "allow_pickle=False" in str(err)
 
 
 # float32 squared distances overflow near 1e19 and lose centimetres beyond ~1e5 m
@@ -78,8 +97,10 @@ def read_point_cloud(path, num_features: int = 0, units: str = "m") -> tuple[np.
         raise ValueError(f"{path}: unknown point cloud extension {path.suffix!r} (expected one of {expected})")
     if not path.is_file():
         raise ValueError(f"{path}: no such file")
-    if suffix in (".ply", ".pcd"):
-        points, features = _read_open3d(path)
+    if suffix == ".ply":
+        points, features = read_ply(path)
+    elif suffix == ".pcd":
+        points, features = read_pcd(path)
     elif suffix == ".bin":
         points, features = _read_bin(path, num_features)
     elif suffix in (".las", ".laz"):
@@ -93,6 +114,9 @@ def read_point_cloud(path, num_features: int = 0, units: str = "m") -> tuple[np.
         raise ValueError(f"{path}: {int((~finite).sum())} of {len(points)} points have NaN/inf coordinates")
     if features is not None and not np.isfinite(features).all():
         raise ValueError(f"{path}: point features contain NaN/inf")
+    if len(points) > 1 and (points == points[0]).all():
+        x, y, z = points[0].tolist()
+        raise ValueError(f"{path}: all {len(points)} points are the same point ({x:.6g}, {y:.6g}, {z:.6g})")
     largest = float(np.abs(points).max())
     metres_per_unit = UNITS[units]
     if largest * metres_per_unit > MAX_COORDINATE:
@@ -116,6 +140,9 @@ def _read_bin(path: Path, num_features: int) -> tuple[np.ndarray, np.ndarray | N
     return np.ascontiguousarray(data[:, :3]), (np.ascontiguousarray(data[:, 3:]) if num_features else None)
 
 
+MAX_NUMPY_COLUMNS = 16  # a wider array with more columns than rows is taken for a transposed cloud
+
+
 def _read_npy(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     """A ``.npy`` array, or the ``points`` (else only) array of a ``.npz`` archive: [N, 3 + F]."""
     if path.suffix.lower() == ".npz":
@@ -124,14 +151,22 @@ def _read_npy(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
             if "points" not in names and len(names) != 1:
                 raise ValueError(f"{path}: a .npz cloud needs an array named 'points' or a single array, "
                                  f"got {', '.join(names) or 'none'}")
+            name = "points" if "points" in names else names[0]
             try:
-                data = archive["points" if "points" in names else names[0]]
+                data = archive[name]
             except ValueError as err:  # an object (pickled) array, a damaged member
+                if _is_pickle_error(err):
+                    raise ValueError(f"{path}: its array {name!r} holds pickled Python objects (dtype object), "
+                                     "which are not read; save a numeric array") from None
                 raise ValueError(f"{path}: cannot read its array ({err})") from None
     else:
         data = load_numpy(path, ".npy")
+    if np.iscomplexobj(data):
+        raise ValueError(f"{path}: holds complex numbers ({data.dtype}); a cloud needs real coordinates")
     if data.ndim != 2 or data.shape[1] < 3 or not np.issubdtype(data.dtype, np.number):
         raise ValueError(f"{path}: expected a numeric array of shape [N, >=3], got {data.dtype} {list(data.shape)}")
+    if data.shape[1] > max(data.shape[0], MAX_NUMPY_COLUMNS):
+        raise ValueError(f"{path}: looks transposed ({list(data.shape)}): points must be rows; save arr.T")
     data = data.astype(np.float32)
     features = np.ascontiguousarray(data[:, 3:]) if data.shape[1] > 3 else None
     return np.ascontiguousarray(data[:, :3]), features
@@ -152,20 +187,6 @@ def _read_las(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
         rgb = np.stack([np.asarray(las.red), np.asarray(las.green), np.asarray(las.blue)], 1).astype(np.float32)
         # LAS colours are 16-bit; some writers store 8-bit values in them
         features = rgb / (255.0 if rgb.size and rgb.max() <= 255 else 65535.0)
-    return points, features
-
-
-def _read_open3d(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
-    o3d = _import_open3d()
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        cloud = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
-    points = np.asarray(cloud.points, dtype=np.float32)
-    if points.shape[0] == 0:
-        raise ValueError(f"{path}: no points could be read (empty or not a valid {path.suffix} file)")
-    features = None
-    if cloud.has_colors():
-        # open3d gives colours as floats, scaling 8/16-bit integer colours to [0,1]
-        features = np.clip(np.asarray(cloud.colors, dtype=np.float32), 0.0, 1.0)
     return points, features
 
 
