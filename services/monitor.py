@@ -6,10 +6,11 @@ status and config (queryables), and writes to a rerun recording: metric curves, 
 the probe scene with GT and predicted boxes, and a log of workers joining and leaving, with the
 blueprints of ``dashboards.blueprints``. A malformed message is logged and skipped.
 
-Memory stays bounded: messages wait in zenoh's native ring buffers (``queue_size`` per kind,
-8 for probe scenes, which are large), which drop the oldest when the monitor falls behind (a
-live view wants the latest); joins, leaves and query replies go through one bounded queue
-(overflow counted in ``dropped``). Per-stream state is one status dict; the numbers of
+Memory stays bounded: messages wait in one bounded inbox per kind (``queue_size`` each, 8 for
+probe scenes, which are large), which drops the oldest when the monitor falls behind (a live
+view wants the latest); joins, leaves and query replies go through one bounded queue. A payload
+over its kind's size limit (`MAX_PAYLOAD_BYTES`) is refused unread. Every message lost either
+way is counted (``dropped``, ``oversized``). Per-stream state is one status dict; the numbers of
 streams and of metric names in the blueprint are capped.
 
 Run it with ``eon monitor`` or ``python -m services.monitor``.
@@ -18,6 +19,7 @@ Run it with ``eon monitor`` or ``python -m services.monitor``.
 from __future__ import annotations
 
 import argparse
+import collections
 import logging
 import os
 import queue
@@ -40,6 +42,7 @@ MAX_METRIC_NAMES = 256  # beyond this, new names are still logged but get no plo
 MAX_STREAMS = 1024  # (run, rank) pairs followed at once; more are refused (memory bound)
 BLUEPRINT_EVERY_S = 1.0  # re-send the blueprint at most this often
 KINDS = ("config", "metrics", "eval", "boxes", "status")
+MAX_PAYLOAD_BYTES = {"boxes": 16 << 20, "other": 1 << 20}  # a probe scene; a JSON message (metrics, ...)
 APP_ID = "eon-monitor"  # the application id of its recordings (a blueprint file must name it too)
 
 
@@ -79,6 +82,28 @@ def spawn_viewer(memory_limit: str = "2GB") -> tuple[subprocess.Popen, str]:
         time.sleep(0.1)
     os.killpg(proc.pid, signal.SIGKILL)
     raise RuntimeError("the rerun viewer did not start within 15 s")
+
+
+class _Inbox:
+    """A bounded FIFO of (kind, key, payload) filled on zenoh's threads: when full, the oldest
+    message is dropped (a live view wants the latest) and counted in ``dropped``."""
+
+    def __init__(self, size: int):
+        self.size, self.dropped = size, 0
+        self._items: collections.deque = collections.deque()
+        self._lock = threading.Lock()
+
+    def put(self, item) -> None:
+        with self._lock:
+            if len(self._items) >= self.size:
+                self._items.popleft()
+                self.dropped += 1
+            self._items.append(item)
+
+    def get(self):
+        """The oldest message, or None."""
+        with self._lock:
+            return self._items.popleft() if self._items else None
 
 
 class Monitor:
@@ -125,7 +150,8 @@ class Monitor:
         self._turn = 0
         self._stop = threading.Event()
         self._session = self._rec = self._viewer_proc = None
-        self.handled = self.dropped = self.malformed = 0
+        self.handled = self.malformed = self.oversized = self._events_dropped = 0
+        self._inboxes: list[_Inbox] = []
         self.streams: dict[tuple[str, int], dict] = {}  # (run, rank) -> {"alive", "status"}
         self.metric_names: set[str] = set()
         self.eval_names: set[str] = set()  # flat scalar eval results, e.g. "val/mAP@0.25"
@@ -134,12 +160,27 @@ class Monitor:
 
     # ------------------------------------------------------------ zenoh side
 
+    @property
+    def dropped(self) -> int:
+        """Messages lost because the monitor fell behind (its queues were full)."""
+        return self._events_dropped + sum(inbox.dropped for inbox in self._inboxes)
+
     def _push(self, kind: str, key: str, data: bytes | None) -> None:
         """Called on zenoh threads: enqueue, never block."""
         try:
             self._events.put_nowait((kind, key, data))
         except queue.Full:
-            self.dropped += 1
+            self._events_dropped += 1
+
+    def _receiver(self, inbox: "_Inbox", limit: int):
+        """A subscriber callback (zenoh's threads): the sample into ``inbox``, unless its payload
+        is over ``limit`` bytes (then only counted, never copied)."""
+        def receive(sample) -> None:
+            if len(sample.payload) > limit:
+                self.oversized += 1
+            else:
+                inbox.put(self._item(sample))
+        return receive
 
     @staticmethod
     def _item(sample) -> tuple[str, str, bytes]:
@@ -187,11 +228,12 @@ class Monitor:
             raise RuntimeError(
                 f"monitor cannot open zenoh (listen {self.listen}, connect {self.connect}): {err}"
             ) from err
-        ring = zenoh.handlers.RingChannel
-        self._subs = [self._session.declare_subscriber(f"{prefix}/boxes", ring(8))] + [
-            self._session.declare_subscriber(f"{prefix}/{kind}", ring(self.queue_size))
-            for kind in ("metrics", "eval", "status", "config")
-        ]
+        self._inboxes, self._subs = [], []
+        for kind in ("boxes", "metrics", "eval", "status", "config"):
+            inbox = _Inbox(8 if kind == "boxes" else self.queue_size)
+            limit = MAX_PAYLOAD_BYTES["boxes" if kind == "boxes" else "other"]
+            self._inboxes.append(inbox)
+            self._subs.append(self._session.declare_subscriber(f"{prefix}/{kind}", self._receiver(inbox, limit)))
         self._liveliness = self._session.liveliness().declare_subscriber(
             f"{prefix}/alive", self._on_liveliness, history=True
         )
@@ -292,12 +334,11 @@ class Monitor:
                 return self._events.get_nowait()
             except queue.Empty:
                 pass
-            for i in range(len(self._subs)):
-                sub = self._subs[(self._turn + i) % len(self._subs)]
-                sample = sub.try_recv()
-                if sample is not None:
+            for i in range(len(self._inboxes)):
+                item = self._inboxes[(self._turn + i) % len(self._inboxes)].get()
+                if item is not None:
                     self._turn += 1
-                    return self._item(sample)
+                    return item
             if time.monotonic() >= deadline:
                 return None
             time.sleep(0.002)
@@ -397,8 +438,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"eon monitor: {err}", file=sys.stderr)
         return 1
     print(
-        f"eon monitor: {monitor.handled} messages handled, {monitor.dropped} dropped, "
-        f"{monitor.malformed} skipped as malformed", file=sys.stderr,
+        f"eon monitor: {monitor.handled} messages handled, {monitor.dropped} dropped (it fell behind), "
+        f"{monitor.oversized} refused as too large, {monitor.malformed} skipped as malformed", file=sys.stderr,
     )  # fmt: skip
     return 0
 

@@ -136,3 +136,27 @@ def test_monitor_skips_every_kind_of_malformed_message_and_goes_on(tmp_path):
     assert len(skipped) == len(junk)
     for needle in ("not a number", "integer in [0, 2^53]", "unknown class", "NaN", "lacks arrays", "eon/j/x"):
         assert any(needle in text for text in skipped), (needle, skipped)
+
+
+def test_a_flood_is_counted_as_dropped_and_an_oversized_payload_is_refused_unread(tmp_path):
+    """The ring channels dropped ~90% of a flood while the monitor reported '0 dropped' (issue 28)."""
+    ep = free_endpoint()
+    monitor = Monitor(listen=[ep], save_path=tmp_path / "flood.rrd", queue_size=4)
+    monitor.start()
+    foreign = zenoh.open(zenoh_config([], [ep]))
+    flood = 200
+    try:
+        time.sleep(0.5)  # the foreign session connects
+        for step in range(1, flood + 1):
+            foreign.put("eon/f/0/metrics", json.dumps({"step": step, "epoch": 0, "metrics": {"loss": 1.0}}).encode())
+        foreign.put("eon/f/0/metrics", b'{"step": 1, "epoch": 0, "metrics": {"loss": "' + b"x" * (2 << 20) + b'"}}')
+        deadline = time.monotonic() + 10
+        while monitor.handled + monitor.malformed + monitor.dropped < flood and time.monotonic() < deadline:
+            time.sleep(0.2)  # nothing processed yet: the inbox holds 4, the rest overflow
+        assert monitor.dropped == flood - 4
+        while monitor.process(timeout=0.3):
+            pass
+    finally:
+        foreign.close()
+        monitor.close()
+    assert monitor.handled == 4 and monitor.malformed == 0 and monitor.oversized == 1
