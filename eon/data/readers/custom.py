@@ -8,7 +8,7 @@ Layout (docs/custom_data.md has the full description)::
       labels/<scene>.txt       one object per line (an empty file: a scene without objects)
       train.txt val.txt test.txt   optional: scene names, one per line
 
-Point clouds (`eon.data.io.pointcloud.read_point_cloud`): ``.ply``/``.pcd`` (open3d; RGB kept),
+Point clouds (`eon.data.io.pointcloud.read_point_cloud`): ``.ply``/``.pcd`` (numpy parsers that check the header against the body; RGB kept),
 ``.npy``/``.npz`` (an array [N, 3+F]), ``.bin`` (float32 rows of x, y, z + ``bin_features``
 columns, default 1: x y z intensity), ``.las``/``.laz`` (laspy; RGB kept).
 
