@@ -49,6 +49,7 @@ Every bad input the suite tries, and where:
 | `1e-4`, `010`, `yes` in a config; duplicate sections; 5000 nested brackets; a 5000-level key; `model=`; a missing or 40-deep `base:`; `data.num_points=1e10` | YAML 1.2 values / one short line naming file, line and column or the override | config/test_config.py::test_scalars_are_read_as_yaml_1_2, test_bad_yaml_is_one_line_naming_the_file_and_line, test_hostile_overrides_are_one_short_error, test_a_base_chain_names_the_file_whose_base_is_missing_and_stops_when_too_deep |
 | a KITTI DontCare detection with -1 sizes | skipped, as the devkit does | eval/test_eval_kitti.py::test_dontcare_detections_with_placeholder_sizes_are_skipped_as_the_devkit_does |
 | a `.bin` to an indoor model without `--features`; `eon predict -room.ply` | "give --features F" / "write ./-room.ply" | cli/test_predict.py::test_bad_inputs_exit_2_with_one_line, here: test_a_file_name_starting_with_a_dash_gets_the_dot_slash_hint |
+| 8-bit RGB (0-255) in a custom cloud | a warning at prepare; a colour model's training refuses it as predict does | data/test_custom.py::test_8_bit_colours_are_flagged_at_prepare_and_refused_by_colour_training_as_by_predict |
 | a flood of telemetry; a 2 MB metrics message | every lost message counted; refused unread | telemetry/test_faults.py::test_a_flood_is_counted_as_dropped_and_an_oversized_payload_is_refused_unread |
 """
 

@@ -470,3 +470,16 @@ def test_millimetre_clouds_with_metre_labels_are_one_line_with_the_units_hint(da
         f"{root / 'points' / 'a.npy'}: no box of a.txt has a point inside, and the cloud spans "
         f"{report.failed['a'][0].split('the cloud spans ')[1].split(' m')[0]} m: is the cloud in millimetres or "
         "centimetres while the labels are in metres? Give both in one unit (--units mm|cm|m says which)"]
+
+
+def test_8_bit_colours_are_flagged_at_prepare_and_refused_by_colour_training_as_by_predict(dataset, tmp_path):
+    root, clouds = dataset
+    rgb = np.random.default_rng(0).integers(0, 256, (len(clouds["a"]), 3)).astype(np.float32)
+    np.save(root / "points" / "a.npy", np.c_[clouds["a"], rgb])
+    out = tmp_path / "prep"
+    report = _prepare(root, out)
+    assert any(w.startswith(f"{root / 'points' / 'a.npy'}: its first 3 feature columns span [0, 255], like 8-bit RGB")
+               for w in report.warnings)
+    assert CustomDataset(out)[0]["point_features"].shape[1] == 3  # geometry-only models train on it
+    with pytest.raises(ValueError, match=r"a.npz: RGB features must be in \[0, 1\] .* these span \[0, 255\]: divide"):
+        CustomDataset(out, num_features=3)[0]

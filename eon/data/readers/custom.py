@@ -432,6 +432,10 @@ def _prepare_into(out_dir: Path, scenes, clouds, label_files, classes, symmetry,
                 report.kept.append(scene)
             continue
         arrays["fingerprint"] = np.array(fingerprint)
+        colours = arrays["features"][:, :3]
+        if colours.shape[1] == 3 and colours.size and 1 < colours.max() <= 255 and colours.min() >= 0:
+            report.warnings.append(f"{clouds[scene]}: its first 3 feature columns span [0, {colours.max():g}], like "
+                                   "8-bit RGB; colour models (data.use_color) need RGB in [0, 1]: divide by 255")
         reason = scale_problem(arrays["points"], arrays["boxes"])
         if reason:
             scale_flags.append(f"{clouds[scene].name}: {reason}")
@@ -614,6 +618,10 @@ class CustomDataset(Dataset):
                 raise ValueError(f"{path}: the scene has {features.shape[1]} feature column(s), the model takes "
                                  f"{self.num_features} (data.use_color needs RGB)")
             features = features[:, : self.num_features]
+            if self.num_features == 3 and features.size and (features.min() < 0 or features.max() > 1):
+                raise ValueError(f"{path}: RGB features must be in [0, 1] (first 3 feature columns), as `eon predict` "
+                                 f"needs them; these span [{features.min():g}, {features.max():g}]: divide 8-bit "
+                                 "colours by 255 and prepare again")
         return make_scene(data["points"], features, data["instance"].astype(np.int64), data["boxes"],
                           data["labels"], data["symmetry"], scene_index=index, source=str(path),
                           num_classes=len(self.classes))
