@@ -123,12 +123,13 @@ def kitti_detection_frame(boxes, scores, labels, names, calib, image_shape=IMAGE
 
 
 def format_results(results: dict, config: ExperimentConfig) -> str:
-    """The table of one split's `evaluate` results: the KITTI table (3D R11/R40, BEV R40, AOS R40)
-    outdoors, the indoor AP table otherwise."""
+    """The table of one split's `evaluate` results: the KITTI table (3D R11/R40, BEV R40, AOS R40,
+    and 3D R40 at the devkit's loose overlaps) outdoors, the indoor AP table otherwise."""
     if config.data.dataset in OUTDOOR_DATASETS:
         method = {config.model.detector: results}
         return "\n\n".join(format_kitti_table(method, metric, ap, class_names(config.data))
-                            for metric, ap in (("3d", "AP11"), ("3d", "AP40"), ("bev", "AP40"), ("aos", "AP40")))
+                            for metric, ap in (("3d", "AP11"), ("3d", "AP40"), ("bev", "AP40"), ("aos", "AP40"),
+                                               ("3d_loose", "AP40")))
     return format_table(results, class_names(config.data), config.model.detector)
 
 

@@ -52,6 +52,8 @@ from eon.geometry.boxes import validate_boxes
 
 KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist")
 MIN_OVERLAP = {"Car": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5}
+# the devkit's second overlap set for BEV and 3D (OpenPCDet prints it beside the first): "bev_loose", "3d_loose"
+LOOSE_OVERLAP = {"Car": 0.5, "Pedestrian": 0.25, "Cyclist": 0.25}
 NEIGHBOUR_CLASS = {"Car": "Van", "Pedestrian": "Person_sitting"}
 METRICS = ("bbox", "bev", "3d")
 NUM_SAMPLE_POINTS = 41
@@ -162,25 +164,28 @@ class KittiEvaluator:
             self._frames.append((_read_frame(gt, True, f"{where} ground truth"), _read_frame(det, False, f"{where} detections")))
 
     def compute(self) -> dict:
-        """{class: {"bbox"|"bev"|"3d"|"aos": {"AP11"|"AP40": {"easy"|"moderate"|"hard": percent | None}},
-        "num_gt": {difficulty: number of valid ground-truth objects}}}."""
+        """{class: {"bbox"|"bev"|"3d"|"aos"|"bev_loose"|"3d_loose": {"AP11"|"AP40": {"easy"|"moderate"|"hard":
+        percent | None}}, "num_gt": {difficulty: number of valid ground-truth objects}}}; the _loose
+        entries match at `LOOSE_OVERLAP`."""
         overlaps = [_frame_overlaps(gt, det) for gt, det in self._frames]
         with_aos = not any((det["alpha"] == UNKNOWN_ALPHA).any() for _, det in self._frames)
         results = {}
         for cls in self.classes:
-            results[cls] = {m: {"AP11": {}, "AP40": {}} for m in (*METRICS, "aos")}
+            results[cls] = {m: {"AP11": {}, "AP40": {}} for m in (*METRICS, "aos", "bev_loose", "3d_loose")}
             results[cls]["num_gt"] = {}
             dc_hits = [_dontcare_hits(gt, det, MIN_OVERLAP[cls]) for gt, det in self._frames]
             no_hits = [np.zeros_like(hits) for hits in dc_hits]
             for d, difficulty in enumerate(DIFFICULTIES):
                 cleaned = [(_clean_gt(gt, cls, d), _clean_det(det, cls, d)) for gt, det in self._frames]
                 results[cls]["num_gt"][difficulty] = sum(int((ig_gt == 0).sum()) for ig_gt, _ in cleaned)
-                for m in METRICS:
+                runs = [(m, m, MIN_OVERLAP[cls]) for m in METRICS]
+                runs += [(f"{m}_loose", m, LOOSE_OVERLAP[cls]) for m in ("bev", "3d")]
+                for key, m, min_overlap in runs:
                     metric_overlaps = [o[m] for o in overlaps]
                     precision, aos = _precision_curve(self._frames, cleaned, metric_overlaps,
-                                                      dc_hits if m == "bbox" else no_hits, MIN_OVERLAP[cls],
+                                                      dc_hits if m == "bbox" else no_hits, min_overlap,
                                                       m == "bbox" and with_aos)
-                    for name, curve in [(m, precision)] + ([("aos", aos)] if m == "bbox" else []):
+                    for name, curve in [(key, precision)] + ([("aos", aos)] if m == "bbox" else []):
                         results[cls][name]["AP11"][difficulty] = _average(curve, range(0, NUM_SAMPLE_POINTS, 4))
                         results[cls][name]["AP40"][difficulty] = _average(curve, range(1, NUM_SAMPLE_POINTS))
         return results
@@ -304,7 +309,8 @@ def format_kitti_table(
     """The paper's Table 3 layout: rows = methods, columns = class x (Easy, Moderate, Hard), in percent.
     A cell without a number says why: "no gt" (no valid ground truth of the class at that
     difficulty) or "n/a" (AOS not evaluated: some detection has alpha = -10); a footnote explains."""
-    top = ["Method"] + [f"{c} (IoU={MIN_OVERLAP[c]:g})" for c in classes]
+    overlap = LOOSE_OVERLAP if metric.endswith("_loose") else MIN_OVERLAP
+    top = ["Method"] + [f"{c} (IoU={overlap[c]:g})" for c in classes]
     sub = [""] + ["Easy", "Moderate", "Hard"] * len(classes)
     rows, notes = [], []
     for method, r in results_by_method.items():

@@ -58,7 +58,7 @@ def test_eval_prints_the_kitti_table_and_writes_json(run, tmp_path, capsys):
     assert "Car (IoU=0.7)" in text and "Pedestrian (IoU=0.5)" in text and "\neon_pointrcnn " in text
     results = json.loads(out.read_text())["val"]
     assert set(results) == set(KITTI_CLASSES)
-    assert set(results["Car"]) == {"bbox", "bev", "3d", "aos", "num_gt"}
+    assert set(results["Car"]) == {"bbox", "bev", "3d", "aos", "bev_loose", "3d_loose", "num_gt"}
     assert set(results["Car"]["3d"]["AP40"]) == {"easy", "moderate", "hard"}
 
 

@@ -289,6 +289,16 @@ def test_dontcare_detections_with_placeholder_sizes_are_skipped_as_the_devkit_do
     assert kitti_eval(gts, with_dontcare) == before  # it crashed: "box 1 has a size <= 0"
 
 
+def test_the_loose_overlap_set_counts_a_box_that_misses_the_strict_one():
+    gts, dets = perfect([[obj("Car", 0)] for _ in range(41)])
+    for det in dets:  # shifted along its length: BEV / 3D IoU 0.6, below Car's 0.7 and above 0.5
+        det["location"] = det["location"] + np.array([[0.25 * det["dimensions"][0, 2], 0.0, 0.0]])
+    r = kitti_eval(gts, dets)["Car"]
+    assert r["3d"]["AP40"]["easy"] == 0.0 and r["bev"]["AP40"]["easy"] == 0.0
+    assert r["3d_loose"]["AP40"]["easy"] == pytest.approx(100.0) and r["bev_loose"]["AP11"]["easy"] == pytest.approx(100.0)
+    assert "Car (IoU=0.5)" in format_kitti_table({"m": kitti_eval(gts, dets)}, "3d_loose", "AP40").splitlines()[0]
+
+
 def test_table_layout():
     r = kitti_eval(*perfect(many_objects("Car")))
     table = format_kitti_table({"PointRCNN": r, "EON-PointRCNN": r}, metric="3d", ap="AP11").splitlines()
