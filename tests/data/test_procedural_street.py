@@ -42,6 +42,17 @@ def test_same_split_seed_index_gives_identical_scene(scenes):
         assert other["points"].shape != a["points"].shape or not torch.equal(other["points"], a["points"])
 
 
+def test_kept_scenes_are_generated_once_and_transforms_do_not_change_them(monkeypatch):
+    data = ProceduralStreet("train", 2, seed=1, transform=lambda scene: scene.set("points", scene["points"] * 0))
+    fresh = ProceduralStreet("train", 2, seed=1, cache=False)[1]
+    calls = []
+    generate = data.generate
+    monkeypatch.setattr(data, "generate", lambda index: calls.append(index) or generate(index))
+    for _ in range(3):
+        assert (data[1]["points"] == 0).all()  # the transform ran on a copy ...
+    assert calls == [1] and torch.equal(data._scenes[1]["points"], fresh["points"])  # ... of the one kept scene
+
+
 def test_schema_point_count_and_camera_crop(scenes):
     for s in scenes:
         points, features = s["points"], s["point_features"]

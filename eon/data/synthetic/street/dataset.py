@@ -31,6 +31,9 @@ class ProceduralStreet(Dataset):
     KITTI crop); None scans all around. azimuth_resolution_deg: horizontal ray spacing.
     noise: range noise std (m). dropout: fraction of returns lost. max_range: metres.
     min_object_points: objects with fewer returns are removed (with their points).
+    cache: keep each generated scene (before ``transform``) in memory, so later epochs skip the
+    ray casting (about 0.2 s a scene, as long as a training step's model work at 4096 points;
+    ~0.5 MB a scene).
     """
 
     classes = KITTI_CLASSES
@@ -47,6 +50,7 @@ class ProceduralStreet(Dataset):
         dropout: float = 0.1,
         max_range: float = 80.0,
         min_object_points: int = 5,
+        cache: bool = True,
     ):
         if split not in SPLITS:
             raise ValueError(f"ProceduralStreet: unknown split {split!r}; choose one of {SPLITS}")
@@ -67,13 +71,20 @@ class ProceduralStreet(Dataset):
         self.min_object_points = int(min_object_points)
         self.sensor = _Sensor(fov_deg, azimuth_resolution_deg, float(max_range), float(noise), float(dropout))
         self._annotations: dict[int, KittiFrame] = {}
+        self._scenes: dict[int, object] | None = {} if cache else None
 
     def __len__(self) -> int:
         return self.num_scenes
 
     def __getitem__(self, index: int):
         self._check_index(index)
-        scene = self.generate(int(index))
+        index = int(index)
+        if self._scenes is None:
+            scene = self.generate(index)
+        else:
+            if index not in self._scenes:
+                self._scenes[index] = self.generate(index)
+            scene = self._scenes[index].clone()  # transforms must not change the kept scene
         return self.transform(scene) if self.transform is not None else scene
 
     def _check_index(self, index: int) -> None:
