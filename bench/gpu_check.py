@@ -55,7 +55,7 @@ def verify_on(device: str, names, overrides: list[str]) -> tuple[list[str], bool
 
     from eon.experiment import load_experiment
     from eon.pipeline import load_detector
-    from eon.verify import probe_batch, probe_label, verify
+    from eon.verify import probe_batch, verify
 
     lines = [f"### Equivariance on {device} (`eon verify`, untrained weights, C_4)", "",
              "| config | worst deviation | verdict | non-deterministic ops named by torch |", "|---|---|---|---|"]
@@ -68,7 +68,7 @@ def verify_on(device: str, names, overrides: list[str]) -> tuple[list[str], bool
             n = config.model.num_rotations if config.model.num_rotations > 1 else 4
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
-                report = verify(detector, probe_batch(config, 2).to(device), n, label=probe_label(config))
+                report = verify(detector, probe_batch(config, 2).to(device), n)
             ops = sorted({str(w.message).split(" does not have a deterministic")[0] for w in caught
                           if "deterministic" in str(w.message)})
             all_passed &= report.passed

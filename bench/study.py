@@ -265,8 +265,8 @@ def continuation(args, out) -> str:
 
 
 def section_contract(args, out) -> str:
-    """The trained models' equivariance (scene rotated by C_4) and object-level figure (one object
-    turned in place by non-group angles: mean relative change of its predicted box size)."""
+    """The trained models' equivariance (scene rotated by C_4) and object-level figure (every
+    object of 2 validation rooms turned in place by 0-90 deg: `eon.verify.turned_objects`)."""
     from eon.verify import probe_batch, verify
 
     rows = []
@@ -274,8 +274,12 @@ def section_contract(args, out) -> str:
         config = load_experiment(name)
         checkpoint = out / study_runs.run_name(name, args.seeds[0], args.epochs) / "checkpoints" / "last.pt"
         report = verify(load_detector(config, checkpoint), probe_batch(config, 2), 4)
-        rows.append([method, f"{report.worst:.1e}", "yes" if report.passed else "no", f"{100 * report.object_size_change:.1f}%"])
-    header = ["Method (trained, seed %d)" % args.seeds[0], "worst deviation under C_4", "exact", "box-size change, object turned in place"]
+        turned = report.turned
+        worst = min(range(len(turned.angles_deg)), key=lambda i: turned.iou[i][0])
+        rows.append([method, f"{report.worst:.1e}", "yes" if report.passed else "no",
+                     f"{turned.iou[0][0]:.2f} / {turned.iou[worst][0]:.2f} ({turned.angles_deg[worst]:g} deg)"])
+    header = ["Method (trained, seed %d)" % args.seeds[0], "worst deviation under C_4", "exact",
+              "matched IoU of objects turned in place: 0 deg / worst angle"]
     return table(header, rows)
 
 

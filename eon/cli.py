@@ -207,13 +207,13 @@ def eval_folders(args) -> int:
 
 def cmd_verify(args) -> int:
     from eon.pipeline import load_detector
-    from eon.verify import probe_batch, probe_label, verify
+    from eon.verify import probe_batch, verify
 
     config = _experiment(args)
     detector = load_detector(config, args.checkpoint)
     n = args.rotations or (config.model.num_rotations if config.model.num_rotations > 1 else 4)
     batch = probe_batch(config, args.scenes)
-    report = verify(detector, batch, n, tolerance=args.tolerance, label=probe_label(config))
+    report = verify(detector, batch, n, tolerance=args.tolerance)
     backbone = getattr(config.model, "backbone", "pointnet2")  # PointRCNN configs: always PointNet++
     print(report.format(f"{config.name} ({config.model.detector}, {backbone} backbone)"))
     return 0 if report.passed else 1

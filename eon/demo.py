@@ -142,16 +142,16 @@ def _pct(value) -> str:
 def _equivariance_lines(detectors: dict, configs: dict) -> str:
     from eon.verify import probe_batch, verify
 
-    lines = ["equivariance of the trained models (scene rotated by C_4; one object turned in place):"]
+    lines = [f"equivariance of the trained models (scenes rotated by C_4; every object of {TURN_SCENES} validation "
+             "rooms turned in place by 0-90 deg):"]
     for method, detector in detectors.items():
-        report = verify(detector, probe_batch(configs[method], 1), 4)
-        lines.append(
-            f"  {method:<12} worst box deviation {report.worst:.2e} ({'exact' if report.passed else 'not equivariant'}); "
-            f"object turned in place changes its box size by {100 * report.object_size_change:.1f}%"
-        )
+        report = verify(detector, probe_batch(configs[method], TURN_SCENES), 4)
+        lines.append(f"  {method:<12} worst box deviation {report.worst:.2e} "
+                     f"({'exact' if report.passed else 'not equivariant'}); {report.turned.summary()}")
     return "\n".join(lines)
 
 
+TURN_SCENES = 8  # validation rooms whose objects the demo turns in place (`eon.verify.turned_objects`)
 DEMO_ROOMS = 9  # validation rooms the demo's recording chooses its thresholds and its room from
 
 

@@ -8,16 +8,18 @@ report gives the worst deviation of each quantity; `passed` when all are within 
 Plain VoteNet or PointRCNN fails this by a wide margin (its boxes do not rotate with the scene),
 so the check can fail.
 
-Object level (the paper's Fig. 1): rotate ONE object in place by angles that are not group
-elements, leaving the rest of the scene fixed, and measure how much the predicted box of that
-object changes its size (mean relative L1 change). An object-level equivariant detector keeps the
-size; this is approximate for any detector and is reported, not asserted.
+Object level (the paper's Fig. 1), `turned_objects`: every object of the scenes turned in place
+(its points and box, about the box's vertical axis) by 0 to 90 degrees, the rest of the room
+fixed; each turned box is matched to the detection of highest 3D IoU, and per angle the report
+gives the detection rate (IoU >= 0.25) and the matched IoU, centre, size and yaw errors (mean and
+spread over the objects). Exact C_N equivariance says nothing between the group's angles, so
+this is measured, not asserted.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict
@@ -25,7 +27,10 @@ from tensordict import TensorDict
 from eon.geometry.group import rotate_boxes_by_element, rotate_points_by_element, rotate_points_yaw, wrap_angle
 from eon.geometry.iou import box_iou_3d
 
-OBJECT_ANGLES_DEG = (15.0, 30.0, 45.0, 60.0, 75.0, 120.0, 165.0)
+TURN_ANGLES_DEG = tuple(7.5 * k for k in range(13))  # 0 to 90 degrees: one cell of C_4 and its end
+DETECTED_IOU = 0.25  # a turned object counts as detected when a detection overlaps it this much
+# yaw period of each symmetry code (eon.data.classes): none, 2-fold, 4-fold; round objects have no yaw
+_YAW_PERIOD = {0: 2 * math.pi, 1: math.pi, 2: math.pi / 2}
 
 
 @dataclass
@@ -39,8 +44,7 @@ class EquivarianceReport:
     yaw: float = 0.0  # radians, mod 2*pi
     objectness: float = 0.0
     class_probs: float = 0.0
-    object_size_change: float | None = None  # mean relative size change of a rotated object
-    object_angles_deg: tuple[float, ...] = field(default_factory=tuple)
+    turned: "TurnedObjects | None" = None  # the object-level measurement
     tolerance: float = 1e-4
 
     @property
@@ -64,9 +68,8 @@ class EquivarianceReport:
         lines = [title] if title else []
         lines.append(f"scene rotated by every element of C_{self.num_rotations}, {self.num_scenes} scenes: worst deviation")
         lines += [f"  {name:<42} {value:.3e}" for name, value in rows]
-        if self.object_size_change is not None:
-            angles = ", ".join(f"{a:g}" for a in self.object_angles_deg)
-            lines.append(f"one object rotated in place ({angles} deg): mean relative box-size change {self.object_size_change:.4f}")
+        if self.turned is not None:
+            lines.append(self.turned.format())
         verdict = "PASS" if self.passed else "FAIL"
         lines.append(f"{verdict}: worst {self.worst:.3e} (tolerance {self.tolerance:g})")
         return "\n".join(lines)
@@ -109,65 +112,103 @@ def scene_equivariance(detector, batch: TensorDict, num_rotations: int, toleranc
     return report
 
 
-def rotate_object(scene: TensorDict, instance_id: int, angle: float) -> TensorDict:
-    """One scene [unbatched] with object ``instance_id`` turned by ``angle`` about its box's
-    vertical axis (its points and its box); everything else unchanged."""
+def turn_objects(scene: TensorDict, angle: float) -> TensorDict:
+    """One scene [unbatched] with every object turned by ``angle`` (radians) about its own box's
+    vertical axis (its points and its box); the rest of the scene unchanged."""
     out = scene.clone()
-    box = scene["gt", "boxes"][instance_id]
-    mine = scene["instance"] == instance_id
-    angle_t = torch.tensor(angle, dtype=box.dtype)
-    out["points"][mine] = rotate_points_yaw(scene["points"][mine] - box[:3], angle_t) + box[:3]
-    out["gt", "boxes"][instance_id, 6] = wrap_angle(box[6] + angle_t)
+    angle_t = torch.tensor(angle, dtype=scene["gt", "boxes"].dtype)
+    for k in torch.nonzero(scene["gt", "mask"]).flatten().tolist():
+        box = scene["gt", "boxes"][k]
+        mine = scene["instance"] == k
+        out["points"][mine] = rotate_points_yaw(scene["points"][mine] - box[:3], angle_t) + box[:3]
+        out["gt", "boxes"][k, 6] = wrap_angle(box[6] + angle_t)
     return out
 
 
-def _matching_proposal(out: TensorDict, box: torch.Tensor) -> torch.Tensor:
-    """The proposal box [7] of scene 0 best overlapping ``box`` (highest 3D IoU x objectness)."""
-    proposals = out["proposal", "boxes"][0]
-    iou = box_iou_3d(proposals, box[None])[:, 0]
-    score = iou * out["proposal", "objectness"][0]
-    return proposals[int(score.argmax())]
+@dataclass
+class TurnedObjects:
+    """`turned_objects`' result: per angle (degrees), over ``num_objects`` turned objects, the
+    detection rate and (mean, std) of the matched detection's 3D IoU, centre error (m), relative
+    size error (length and width may swap) and heading error (degrees, modulo the object's
+    symmetry; round objects left out)."""
+
+    angles_deg: tuple[float, ...]
+    num_objects: int
+    rate: list[float]
+    iou: list[tuple[float, float]]
+    centre: list[tuple[float, float]]
+    size: list[tuple[float, float]]
+    yaw: list[tuple[float, float]]
+
+    def format(self) -> str:
+        lines = [f"objects turned in place ({self.num_objects} objects; matched detection, mean +- std):",
+                 f"  {'deg':>5} {'detected':>8} {'IoU':>12} {'centre m':>12} {'size rel':>12} {'yaw deg':>12}"]
+        for i, angle in enumerate(self.angles_deg):
+            cells = [f"{m:.3f}+-{sd:.2f}" for m, sd in (self.iou[i], self.centre[i], self.size[i])]
+            cells.append(f"{self.yaw[i][0]:.1f}+-{self.yaw[i][1]:.0f}")
+            lines.append(f"  {angle:>5g} {100 * self.rate[i]:>7.1f}% " + " ".join(f"{c:>12}" for c in cells))
+        return "\n".join(lines)
+
+    def summary(self) -> str:
+        """One line: the matched IoU and detection rate at 0 degrees and at the worst angle."""
+        worst = min(range(len(self.angles_deg)), key=lambda i: self.iou[i][0])
+        return (f"objects turned in place: matched IoU {self.iou[0][0]:.2f} at {self.angles_deg[0]:g} deg, "
+                f"{self.iou[worst][0]:.2f} at {self.angles_deg[worst]:g} deg (detected {100 * self.rate[0]:.0f}% / "
+                f"{100 * self.rate[worst]:.0f}%; {self.num_objects} objects)")
+
+
+def _mean_std(values: list[float]) -> tuple[float, float]:
+    if not values:
+        return (float("nan"), float("nan"))
+    t = torch.tensor(values, dtype=torch.float64)
+    return (float(t.mean()), float(t.std(unbiased=False)))
 
 
 @torch.no_grad()
-def object_size_change(detector, scene: TensorDict, instance_id: int, angles_deg=OBJECT_ANGLES_DEG) -> float:
-    """Mean relative L1 change of the predicted size of one object turned in place.
-
-    ``scene`` is one collated scene (batch of 1) already resampled and featurised; the height
-    feature is invariant to the turn, so the same features are kept.
-    """
+def turned_objects(detector, batch: TensorDict, angles_deg=TURN_ANGLES_DEG, chunk: int = 8) -> TurnedObjects:
+    """Turn every object of every scene of ``batch`` (collated, resampled and featurised; the
+    height / intensity features are invariant to the turn) in place by each angle, detect
+    (``chunk`` scenes a call), and match each turned gt box to the detection of highest 3D IoU
+    (any class); see `TurnedObjects`."""
     detector.eval()
-    single = scene[0]
-    reference = _matching_proposal(detector(scene.clone()), single["gt", "boxes"][instance_id])
-    changes = []
+    per_angle = []
     for degrees in angles_deg:
-        turned = rotate_object(single, instance_id, math.radians(degrees)).unsqueeze(0)
-        predicted = _matching_proposal(detector(turned), turned[0]["gt", "boxes"][instance_id])
-        changes.append(float(((predicted[3:6] - reference[3:6]).abs() / reference[3:6]).mean()))
-    return sum(changes) / len(changes)
-
-
-def pick_probe_object(scene: TensorDict, label: int | None = None) -> int:
-    """The object of scene 0 with the most points among classes without rotational symmetry
-    (and of class ``label`` when given)."""
-    single = scene[0]
-    valid = single["gt", "mask"] & (single["gt", "symmetry"] == 0)
-    if label is not None:
-        valid = valid & (single["gt", "labels"] == label)
-    counts = torch.bincount(single["instance"][single["instance"] >= 0], minlength=valid.shape[0])[: valid.shape[0]]
-    counts = torch.where(valid, counts, torch.full_like(counts, -1))
-    if int(counts.max()) <= 0:
-        which = "without rotational symmetry" if label is None else f"of class {label} without rotational symmetry"
-        raise ValueError(f"the probe scene has no object {which}")
-    return int(counts.argmax())
-
-
-def probe_label(config) -> int | None:
-    """The class of the object-level probe: Car for outdoor configs, any class indoors."""
-    from eon.data.datasets import OUTDOOR_DATASETS
-    from eon.experiment import class_names
-
-    return class_names(config.data).index("Car") if config.data.dataset in OUTDOOR_DATASETS else None
+        turned = torch.stack([turn_objects(scene, math.radians(degrees)) for scene in batch.unbind(0)])
+        out = torch.cat([detector(turned[i : i + chunk].clone()) for i in range(0, turned.shape[0], chunk)])
+        rows = {"iou": [], "centre": [], "size": [], "yaw": [], "hit": []}
+        for b in range(turned.shape[0]):
+            gt_mask = turned["gt", "mask"][b]
+            gt = turned["gt", "boxes"][b][gt_mask]
+            symmetry = turned["gt", "symmetry"][b][gt_mask]
+            det = out["detection", "boxes"][b][out["detection", "mask"][b]]
+            if len(gt) == 0:
+                continue
+            if len(det) == 0:
+                rows["hit"] += [0.0] * len(gt)
+                rows["iou"] += [0.0] * len(gt)
+                continue
+            iou, best = box_iou_3d(gt, det).max(dim=1)
+            for k in range(len(gt)):
+                truth, found = gt[k], det[best[k]]
+                rows["hit"].append(float(iou[k] >= DETECTED_IOU))
+                rows["iou"].append(float(iou[k]))
+                if iou[k] <= 0:
+                    continue
+                rows["centre"].append(float((found[:3] - truth[:3]).norm()))
+                straight = ((found[3:6] - truth[3:6]).abs() / truth[3:6]).mean()
+                swapped = ((found[[4, 3, 5]] - truth[3:6]).abs() / truth[3:6]).mean()
+                rows["size"].append(float(torch.minimum(straight, swapped)))
+                period = _YAW_PERIOD.get(int(symmetry[k]))
+                if period is not None:
+                    error = torch.remainder(found[6] - truth[6] + period / 2, period) - period / 2
+                    rows["yaw"].append(math.degrees(abs(float(error))))
+        per_angle.append(rows)
+    return TurnedObjects(
+        angles_deg=tuple(float(a) for a in angles_deg), num_objects=len(per_angle[0]["hit"]),
+        rate=[sum(r["hit"]) / max(len(r["hit"]), 1) for r in per_angle],
+        iou=[_mean_std(r["iou"]) for r in per_angle], centre=[_mean_std(r["centre"]) for r in per_angle],
+        size=[_mean_std(r["size"]) for r in per_angle], yaw=[_mean_std(r["yaw"]) for r in per_angle],
+    )
 
 
 def probe_batch(config, num_scenes: int = 2) -> TensorDict:
@@ -190,13 +231,11 @@ def probe_batch(config, num_scenes: int = 2) -> TensorDict:
 
 
 def verify(detector, batch: TensorDict, num_rotations: int, tolerance: float = 1e-4,
-           angles_deg=OBJECT_ANGLES_DEG, label: int | None = None) -> EquivarianceReport:
-    """The full report: scene-level deviations over C_N and the object-level size change (of
-    the best-seen object of class ``label``, any class when None; see `probe_label`)."""
+           angles_deg=TURN_ANGLES_DEG) -> EquivarianceReport:
+    """The full report: scene-level deviations over C_N and `turned_objects` on every object of
+    the batch's scenes."""
     report = scene_equivariance(detector, batch, num_rotations, tolerance)
-    probe = batch[:1]
-    report.object_size_change = object_size_change(detector, probe, pick_probe_object(probe, label), angles_deg)
-    report.object_angles_deg = tuple(angles_deg)
+    report.turned = turned_objects(detector, batch, angles_deg)
     return report
 
 

@@ -17,7 +17,7 @@ from eon.eval.kitti import gt_frame_from_annotations, kitti_eval
 from eon.experiment import load_experiment, scene_transform
 from eon.geometry.boxes import box_corners, points_in_boxes
 from eon.pipeline import annotated_dataset, eval_datasets, evaluate, kitti_detection_frame, train
-from eon.verify import pick_probe_object, probe_batch
+from eon.verify import probe_batch
 
 CONFIG = "street_eon_pointrcnn"
 # a street model small enough for a CPU test: 1024 points, 4 tiny SA layers, 8 RoIs
@@ -151,13 +151,10 @@ def test_verify_passes_for_eon_pointrcnn_and_fails_for_pointrcnn(capsys):
     assert "FAIL" in capsys.readouterr().out
 
 
-def test_probe_batch_is_streets_and_the_probe_object_a_car():
+def test_probe_batch_is_streets():
     batch = probe_batch(load_experiment(CONFIG, TINY_STREET), 1)
     assert batch["points"].shape == (1, 1024, 3) and batch["point_features"].shape == (1, 1024, 1)
-    car = pick_probe_object(batch, label=KITTI_CLASSES.index("Car"))
-    assert batch["gt", "labels"][0, car] == 0
-    with pytest.raises(ValueError, match="no object of class 7"):
-        pick_probe_object(batch, label=7)
+    assert batch["gt", "mask"].any()
 
 
 def test_predict_on_a_kitti_frame_writes_lidar_json_and_label_2(run, real_data_dir, tmp_path):

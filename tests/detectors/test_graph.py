@@ -9,12 +9,12 @@ from eon.data.classes import PROCEDURAL_MEAN_SIZES
 from eon.data.collate import collate_scenes
 from eon.data.synthetic.indoor import ProceduralIndoor
 from eon.data.transforms import Compose, HeightFeature, ResamplePoints
-from eon.geometry.group import rotate_points_yaw
 from eon.models.votenet.config import VoteNetLossConfig
 from eon.models.votenet.graph import build_votenet, build_votenet_loss
 from eon.nn.backbones import KPConvBackbone
 from eon.stages.seeds import SeedExtraction
-from eon.verify import object_size_change, pick_probe_object, scene_equivariance
+from eon.geometry.iou import box_iou_3d
+from eon.verify import scene_equivariance, turn_objects, turned_objects, verify
 from tests.detectors.tiny import TINY_KPCONV, tiny_config
 
 
@@ -54,9 +54,9 @@ def test_ion_is_not_equivariant(batch):
 
 
 class OracleBoxes(torch.nn.Module):
-    """A stub detector with one proposal per object, objectness 1: its ground-truth box (exact at
-    object level), or with ``axis_aligned`` the axis-aligned bounding box of its points (whose
-    size changes when the object turns in place, as for a detector blind to object orientation)."""
+    """A stub detector with one detection per object: its ground-truth box (exact at object
+    level), or with ``axis_aligned`` the axis-aligned bounding box of its points (whose size and
+    overlap change when the object turns in place, as for a detector blind to object orientation)."""
 
     def __init__(self, axis_aligned: bool):
         super().__init__()
@@ -65,40 +65,46 @@ class OracleBoxes(torch.nn.Module):
     def forward(self, scene):
         boxes = scene["gt", "boxes"].clone()
         if self.axis_aligned:
-            for i in range(boxes.shape[1]):
-                mine = scene["points"][0][scene["instance"][0] == i]
-                if len(mine):
-                    low, high = mine.min(0).values, mine.max(0).values
-                    boxes[0, i] = torch.cat([(low + high) / 2, high - low, torch.zeros(1)])
-        scene["proposal", "boxes"] = boxes
-        scene["proposal", "objectness"] = scene["gt", "mask"].float()
+            for b in range(boxes.shape[0]):
+                for i in range(boxes.shape[1]):
+                    mine = scene["points"][b][scene["instance"][b] == i]
+                    if len(mine):
+                        low, high = mine.min(0).values, mine.max(0).values
+                        boxes[b, i] = torch.cat([(low + high) / 2, high - low, torch.zeros(1)])
+        scene["detection", "boxes"] = boxes
+        scene["detection", "mask"] = scene["gt", "mask"].clone()
         return scene
 
 
-def test_object_level_size_change_is_reported(batch):
-    probe = batch[:1]
-    instance = pick_probe_object(probe)
-    detector = _detector()
-    # turning by 0 degrees changes nothing: the measurement matches the same proposal again
-    assert object_size_change(detector, probe, instance, angles_deg=(0.0,)) == 0.0
-    assert math.isfinite(object_size_change(detector, probe, instance, angles_deg=(30.0, 60.0)))
+def test_objects_turned_in_place_are_measured_against_the_turned_truth(batch):
+    angles = (0.0, 30.0, 90.0)
+    exact = turned_objects(OracleBoxes(axis_aligned=False), batch, angles)
+    assert exact.num_objects == int(batch["gt", "mask"].sum())
+    assert exact.rate == [1.0] * 3 and all(m == pytest.approx(1.0) for m, _ in exact.iou)
+    assert all(m == pytest.approx(0.0, abs=1e-5) for series in (exact.centre, exact.size) for m, _ in series)
+    assert all(m == pytest.approx(0.0, abs=1e-3) for m, _ in exact.yaw)
 
-    # (the untrained tiny detector's sizes hardly depend on its input: 0.0 at 30 and 60 degrees
-    # here, ~1e-5 for other seeds; so the measurement itself is checked on stubs of known answer)
-    angles = (30.0, 60.0)
-    assert object_size_change(OracleBoxes(axis_aligned=False), probe, instance, angles_deg=angles) == 0.0
-    # by hand: the object's points turned about its box centre, the change of their extent
-    box = probe["gt", "boxes"][0, instance]
-    points = probe["points"][0][probe["instance"][0] == instance]
-    extent = points.max(0).values - points.min(0).values
-    by_hand = []
-    for degrees in angles:
-        turned = rotate_points_yaw(points - box[:3], torch.tensor(math.radians(degrees))) + box[:3]
-        turned_extent = turned.max(0).values - turned.min(0).values
-        by_hand.append(float(((turned_extent - extent).abs() / extent).mean()))
-    assert min(by_hand) > 0.01 and by_hand[0] != by_hand[1], by_hand  # a probe the measurement can tell from 0
-    change = object_size_change(OracleBoxes(axis_aligned=True), probe, instance, angles_deg=angles)
-    assert change == pytest.approx(sum(by_hand) / len(by_hand), rel=1e-5), (change, by_hand)
+    # axis-aligned boxes of the points: by hand for one object at 30 degrees
+    blind = turned_objects(OracleBoxes(axis_aligned=True), batch, angles)
+    scene = turn_objects(batch[0], math.radians(30.0))
+    k = int(torch.nonzero(scene["gt", "mask"])[0])
+    points = scene["points"][scene["instance"] == k]
+    low, high = points.min(0).values, points.max(0).values
+    aabb = torch.cat([(low + high) / 2, high - low, torch.zeros(1)])
+    assert box_iou_3d(scene["gt", "boxes"][k][None], aabb[None])[0, 0] < 0.9  # a turn the measurement can see
+    assert blind.iou[1][0] < blind.iou[0][0] and blind.iou[1][0] < blind.iou[2][0] + 1e-6
+    # a box that is the turned truth's length and width swapped and turned by 90 degrees is no error
+    swapped = scene["gt", "boxes"][k].clone()
+    swapped[[3, 4]] = swapped[[4, 3]]
+    swapped[6] += math.pi / 2
+    assert box_iou_3d(swapped[None], scene["gt", "boxes"][k][None])[0, 0] == pytest.approx(1.0, abs=1e-4)
+
+
+def test_verify_reports_the_turned_objects_of_a_real_detector(batch):
+    report = verify(_detector(), batch, 4, angles_deg=(0.0, 45.0))
+    assert report.passed and report.turned.angles_deg == (0.0, 45.0)
+    assert "objects turned in place" in report.format() and " 45 " in report.format()
+    assert report.turned.summary().startswith("objects turned in place: matched IoU")
 
 
 def test_select_subsequence_runs_seed_only_and_up_to_aggregation(batch):
