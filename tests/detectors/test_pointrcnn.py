@@ -19,6 +19,8 @@ from eon.models.pointrcnn.refine import decode_residuals, encode_residuals
 from eon.models.pointrcnn.roi import RoISelection, from_roi_frame, points_in_rois
 from eon.stages.suspension import seed_labels
 from eon.verify import scene_equivariance
+from eon.config import ConfigError
+from eon.experiment import load_experiment
 
 MEAN_SIZES = torch.tensor([[3.9, 1.6, 1.56], [0.8, 0.6, 1.73], [1.76, 0.6, 1.73]])
 TINY = dict(
@@ -261,3 +263,19 @@ def test_shipped_configs_build(name):
     assert config.equivariant == name.split("_")[1].startswith("eon")
     model = build_pointrcnn(config, MEAN_SIZES)
     build_pointrcnn_loss(config, loss_config, model)
+
+
+def test_class_balanced_segmentation_gives_each_class_the_same_total_weight():
+    from eon.models.pointrcnn.loss import class_balance_weights
+
+    label = torch.tensor([[0, 0, 0, 1, -1], [0, 2, -1, -1, -1]])
+    weights = class_balance_weights(label, label >= 0)
+    fg = label >= 0
+    assert torch.equal(weights[~fg], torch.ones(4))
+    for c in (0, 1, 2):  # 6 foreground seeds, 3 classes: 2 each
+        assert float(weights[label == c].sum()) == pytest.approx(2.0)
+    assert float(weights[fg].sum()) == pytest.approx(6.0)
+    config = load_experiment("street_pointrcnn", ["loss.segmentation_balance=class"])
+    assert config.loss.segmentation_balance == "class"
+    with pytest.raises(ConfigError, match="segmentation_balance"):
+        load_experiment("street_pointrcnn", ["loss.segmentation_balance=classes"])

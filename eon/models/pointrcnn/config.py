@@ -141,6 +141,9 @@ class PointRCNNLossConfig:
     reg_iou: float = 0.55
     confidence_iou: tuple[float, float] = (0.45, 0.6)
     confidence_target: Literal["binary", "iou"] = "binary"
+    # "class": each class's foreground points weigh as much in the segmentation loss as another's
+    # (a car owns ~20x a pedestrian's points); "none": every point alike (PointRCNN)
+    segmentation_balance: Literal["none", "class"] = "none"
 
     def __post_init__(self):
         negative = [f"{name}={value}" for name, value in vars(self).items() if name.endswith("_weight") and value < 0]

@@ -72,6 +72,7 @@ def build_pointrcnn_loss(config: PointRCNNConfig, loss: PointRCNNLossConfig, det
     return PointRCNNLoss(
         resumption.loc_coder, resumption.box_coder, config.num_rotations,
         focal_alpha=loss.focal_alpha, focal_gamma=loss.focal_gamma, reg_iou=loss.reg_iou,
+        segmentation_balance=loss.segmentation_balance,
         confidence_iou=loss.confidence_iou, confidence_target=loss.confidence_target,
         weights={
             "segmentation": loss.segmentation_weight, "orientation": loss.orientation_weight,

@@ -43,6 +43,20 @@ WEIGHT_NAMES = ("segmentation", "orientation", "point_class", "point_box", "rcnn
 _TURNED_CORNERS = (2, 3, 0, 1, 6, 7, 4, 5)
 
 
+def class_balance_weights(label: Tensor, foreground: Tensor) -> Tensor:
+    """Per-seed weights [B,S] over the batch: 1 for background, and for a foreground seed of class
+    c, n_fg / (n_classes_present * n_c), so every class present has the same total weight and the
+    foreground's total stays n_fg."""
+    weights = torch.ones_like(label, dtype=torch.float32)
+    fg_labels = label[foreground]
+    if fg_labels.numel() == 0:
+        return weights
+    counts = torch.bincount(fg_labels, minlength=int(fg_labels.max()) + 1).float()
+    present = int((counts > 0).sum())
+    weights[foreground] = fg_labels.numel() / (present * counts[fg_labels])
+    return weights
+
+
 def corner_loss(boxes: Tensor, targets: Tensor) -> Tensor:
     """OpenPCDet's corner loss of boxes [...,7] against targets [...,7] -> [...].
 
@@ -69,6 +83,7 @@ class PointRCNNLoss(TensorDictModuleBase):
         confidence_iou: tuple[float, float] = (0.45, 0.6),
         confidence_target: str = "binary",
         weights: dict[str, float] | None = None,
+        segmentation_balance: str = "none",
     ):
         super().__init__()
         self.loc_coder, self.box_coder, self.num_rotations = loc_coder, box_coder, num_rotations
@@ -77,6 +92,9 @@ class PointRCNNLoss(TensorDictModuleBase):
         if confidence_target not in ("binary", "iou"):
             raise ValueError(f"confidence_target must be 'binary' or 'iou', got {confidence_target!r}")
         self.confidence_target = confidence_target
+        if segmentation_balance not in ("none", "class"):
+            raise ValueError(f"segmentation_balance must be 'none' or 'class', got {segmentation_balance!r}")
+        self.segmentation_balance = segmentation_balance
         self.weights = {name: 1.0 for name in WEIGHT_NAMES}
         unknown = set(weights or {}) - set(WEIGHT_NAMES)
         if unknown:
@@ -99,6 +117,8 @@ class PointRCNNLoss(TensorDictModuleBase):
         foreground = labels["foreground"]
         fg = foreground.float()
         focal = sigmoid_focal_loss(td["seed", "foreground_logits"], fg, self.focal_alpha, self.focal_gamma)
+        if self.segmentation_balance == "class":
+            focal = focal * class_balance_weights(labels["label"], foreground)
         losses["segmentation"] = focal.sum() / fg.sum().clamp_min(1.0)
         losses["orientation"] = self.seed_loss(td)["loss", "orientation"]
         losses.update(self._point_box_losses(td, labels))
