@@ -15,7 +15,7 @@ from pathlib import Path
 
 from eon.experiment import load_experiment
 from eon.pipeline import evaluate_splits, load_detector, train
-from eon.train.trainer import take_pid_lock
+from eon.locks import take_pid_lock
 
 REPORT_ONLY = False  # --report-only: tabulate finished runs, train nothing
 

@@ -142,10 +142,11 @@ def _pct(value) -> str:
 def _equivariance_lines(detectors: dict, configs: dict) -> str:
     from eon.verify import probe_batch, verify
 
-    lines = [f"equivariance of the trained models (scenes rotated by C_4; every object of {TURN_SCENES} validation "
+    rooms = min(TURN_SCENES, *(len(eval_datasets(config)["val"]) for config in configs.values()))
+    lines = [f"equivariance of the trained models (scenes rotated by C_4; every object of {rooms} validation "
              "rooms turned in place by 0-90 deg):"]
     for method, detector in detectors.items():
-        report = verify(detector, probe_batch(configs[method], TURN_SCENES), 4)
+        report = verify(detector, probe_batch(configs[method], rooms), 4)
         lines.append(f"  {method:<12} worst box deviation {report.worst:.2e} "
                      f"({'exact' if report.passed else 'not equivariant'}); {report.turned.summary()}")
     return "\n".join(lines)

@@ -18,7 +18,6 @@ logged step), ``checkpoints/last.pt`` (+ ``epoch_XXXX.pt`` at epoch ends), ``eva
 from __future__ import annotations
 
 import dataclasses
-import fcntl
 import hashlib
 import json
 import math
@@ -43,6 +42,7 @@ from tensordict.nn import TensorDictSequential
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
+from eon.locks import release_pid_lock, take_pid_lock
 from eon.ops.allocator import reuse_freed_memory
 from eon.train.checkpoint import FORMAT, CheckpointError, load_checkpoint, model_differences, save_checkpoint
 from eon.train.distributed import (
@@ -615,65 +615,6 @@ def lock_run_dir(run_dir: Path) -> Path:
         raise ValueError(f"run directory {run_dir} is in use by another training (pid {holder}); "
                          f"wait for it to end, or use another --out")
     return lock
-
-
-_HELD_LOCKS: dict[str, int] = {}  # lock path -> open descriptor holding its flock
-
-
-def take_pid_lock(lock: Path) -> bool:
-    """Take the lock file ``lock`` for this process (``fcntl.flock`` on it, the pid written inside
-    for messages); False when another live process holds it. The kernel drops the flock of a
-    process that dies, so a lock left by a killed process is taken over; one this process holds
-    is taken again. A file holding the pid of another live process that does not flock it (an
-    older eon) counts as held too. Release with `release_pid_lock`."""
-    lock = Path(lock)
-    if str(lock) in _HELD_LOCKS:
-        return True
-    for _ in range(20):
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            return False
-        try:  # the path may have been released (unlinked) and made anew since we opened it
-            same = os.fstat(fd).st_ino == os.stat(lock).st_ino
-        except FileNotFoundError:
-            same = False
-        if not same:
-            os.close(fd)
-            continue
-        try:
-            holder = int(os.pread(fd, 32, 0).decode().strip() or 0)
-        except ValueError:
-            holder = 0
-        if holder and holder != os.getpid() and _process_alive(holder):
-            os.close(fd)
-            return False
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, str(os.getpid()).encode(), 0)
-        _HELD_LOCKS[str(lock)] = fd
-        return True
-    return False
-
-
-def release_pid_lock(lock: Path) -> None:
-    """Give back a lock taken by `take_pid_lock` (the file is removed); nothing if not held."""
-    fd = _HELD_LOCKS.pop(str(Path(lock)), None)
-    if fd is None:
-        return
-    Path(lock).unlink(missing_ok=True)  # while still flocked: a waiter then sees another inode
-    os.close(fd)
-
-
-def _process_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def _memory_mb(device: torch.device) -> float:

@@ -83,10 +83,12 @@ def test_quick_demo_trains_both_compares_and_records(tmp_path, capsys):
     lines = {}
     for x in out.splitlines():
         match = re.fullmatch(r" +(\S+) +worst box deviation (\S+) \((exact|not equivariant)\); "
-                             r"object turned in place changes its box size by (\S+)%", x)
+                             r"objects turned in place: matched IoU (\S+) at 0 deg, (\S+) at \S+ deg "
+                             r"\(detected \d+% / \d+%; (\d+) objects\)", x)
         if match:
             assert match[1] not in lines, x
             lines[match[1]] = (float(match[2]), match[3], float(match[4]))
+            assert 0.0 <= float(match[5]) <= float(match[4]) <= 1.0 and int(match[6]) > 0, x  # the worst angle's IoU
     assert set(lines) == set(METHODS), lines
     worst, verdict, _ = lines["EON-VoteNet"]
     assert verdict == "exact" and worst <= EQUIVARIANCE_TOLERANCE, lines

@@ -415,7 +415,7 @@ def test_two_prepares_into_one_folder_are_refused(dataset, tmp_path):
     out = tmp_path / "prep"
     out.mkdir()
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from eon.train.trainer import take_pid_lock; "
+        [sys.executable, "-c", "import sys, time; from eon.locks import take_pid_lock; "
          f"assert take_pid_lock(__import__('pathlib').Path({str(out / '.prepare.lock')!r})); "
          "print('held', flush=True); time.sleep(60)"],
         stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[2])

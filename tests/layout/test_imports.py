@@ -8,7 +8,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 # lower layers first; a module may import its own layer and the layers before it
 LAYERS = [
-    {"eon.geometry", "eon.ops", "eon.config"},
+    {"eon.geometry", "eon.ops", "eon.config", "eon.locks"},
     {"eon.nn"},
     {"eon.data"},
     {"eon.stages", "eon.eval", "eon.telemetry", "eon.train"},

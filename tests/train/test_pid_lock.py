@@ -7,7 +7,7 @@ import os
 import time
 from pathlib import Path
 
-from eon.train.trainer import release_pid_lock, take_pid_lock
+from eon.locks import release_pid_lock, take_pid_lock
 
 
 def _contend(path: str, trials: int, log: str) -> None:

@@ -50,7 +50,7 @@ from eon.data.readers.prepare import _readable_cache, progress_line, write_cache
 from eon.data.readers.scan2cad import prepared_scenes, read_cache
 from eon.data.readers.scannet import instance_from_boxes
 from eon.data.schema import make_scene
-from eon.train.trainer import release_pid_lock, take_pid_lock
+from eon.locks import release_pid_lock, take_pid_lock
 
 SYMMETRY_WORDS = {"none": SYMMETRY_NONE, "2-fold": SYMMETRY_TWO_FOLD, "4-fold": SYMMETRY_FOUR_FOLD,
                   "round": SYMMETRY_INFINITE}
