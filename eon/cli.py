@@ -207,13 +207,14 @@ def eval_folders(args) -> int:
 
 def cmd_verify(args) -> int:
     from eon.pipeline import load_detector
-    from eon.verify import probe_batch, verify
+    from eon.verify import TURN_ANGLES_DEG, probe_batch, verify
 
     config = _experiment(args)
     detector = load_detector(config, args.checkpoint)
     n = args.rotations or (config.model.num_rotations if config.model.num_rotations > 1 else 4)
     batch = probe_batch(config, args.scenes)
-    report = verify(detector, batch, n, tolerance=args.tolerance)
+    angles = TURN_ANGLES_DEG if args.turn_angles is None else tuple(args.turn_angles)
+    report = verify(detector, batch, n, tolerance=args.tolerance, angles_deg=angles)
     backbone = getattr(config.model, "backbone", "pointnet2")  # PointRCNN configs: always PointNet++
     print(report.format(f"{config.name} ({config.model.detector}, {backbone} backbone)"))
     return 0 if report.passed else 1
@@ -364,10 +365,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenes", type=positive_int, default=2, help="procedural scenes to test")
     p.add_argument("--rotations", type=positive_int, default=None, help="order N of the rotation group to test")
     p.add_argument("--tolerance", type=nonnegative_float, default=1e-4)
+    p.add_argument("--turn-angles", type=float, nargs="*", default=None, metavar="DEG",
+                   help="angles to turn every object in place by (default 0 to 90 in steps of 7.5; none: skip)")
     p.set_defaults(func=cmd_verify)
 
     p = sub.add_parser("predict", help="detect objects in a point cloud file, or a folder of them")
-    p.add_argument("input", help=".ply/.pcd (open3d), .bin (float32 Nx(3+F)), .npy/.npz, .las/.laz point cloud, "
+    p.add_argument("input", help=".ply/.pcd, .bin (float32 Nx(3+F)), .npy/.npz, .las/.laz point cloud, "
                    "or a folder of them (then --out/--ply/--rrd name folders: one file per scene)")
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--config", default=None, help="config (default: the one stored with the checkpoint)")

@@ -233,9 +233,9 @@ def probe_batch(config, num_scenes: int = 2) -> TensorDict:
 def verify(detector, batch: TensorDict, num_rotations: int, tolerance: float = 1e-4,
            angles_deg=TURN_ANGLES_DEG) -> EquivarianceReport:
     """The full report: scene-level deviations over C_N and `turned_objects` on every object of
-    the batch's scenes."""
+    the batch's scenes (at ``angles_deg``; none: not measured)."""
     report = scene_equivariance(detector, batch, num_rotations, tolerance)
-    report.turned = turned_objects(detector, batch, angles_deg)
+    report.turned = turned_objects(detector, batch, angles_deg) if angles_deg else None
     return report
 
 

@@ -19,8 +19,11 @@ EON_CONFIGS = [
 @pytest.mark.slow
 @pytest.mark.parametrize("config", EON_CONFIGS)
 def test_verify_passes_for_the_shipped_eon_configs(config, capsys):
-    assert main(["verify", config]) == 0
-    assert "PASS" in capsys.readouterr().out
+    assert main(["verify", config, "--turn-angles", "0", "45"]) == 0  # the default's 13 angles: minutes
+    out = capsys.readouterr().out
+    assert "PASS" in out and "objects turned in place" in out and "\n     45 " in out
+    assert main(["verify", config, "--turn-angles"]) == 0  # none: the scene-level contract only
+    assert "objects turned in place" not in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("config", ["procedural_votenet", "procedural_group_free"])
