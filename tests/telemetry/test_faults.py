@@ -151,8 +151,8 @@ def test_a_flood_is_counted_as_dropped_and_an_oversized_payload_is_refused_unrea
             foreign.put("eon/f/0/metrics", json.dumps({"step": step, "epoch": 0, "metrics": {"loss": 1.0}}).encode())
         foreign.put("eon/f/0/metrics", b'{"step": 1, "epoch": 0, "metrics": {"loss": "' + b"x" * (2 << 20) + b'"}}')
         deadline = time.monotonic() + 10
-        while monitor.handled + monitor.malformed + monitor.dropped < flood and time.monotonic() < deadline:
-            time.sleep(0.2)  # nothing processed yet: the inbox holds 4, the rest overflow
+        while (monitor.dropped < flood - 4 or not monitor.oversized) and time.monotonic() < deadline:
+            time.sleep(0.1)  # nothing processed yet: the inbox holds 4, the rest overflow
         assert monitor.dropped == flood - 4
         while monitor.process(timeout=0.3):
             pass
