@@ -21,7 +21,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from bench.turned_objects import MODELS, write_section  # noqa: E402
+from bench.turned_objects import trained_models, write_section  # noqa: E402
 
 ANGLES_DEG = tuple(7.5 * k for k in range(13))
 START, END = "<!-- room-yaw: bench/room_yaw.py -->", "<!-- /room-yaw -->"
@@ -37,33 +37,17 @@ class TurnedRooms:
         return len(self.dataset)
 
     def __getitem__(self, index: int):
-        import torch
+        from eon.data.transforms import rotate_scene_yaw
 
-        from eon.geometry.group import rotate_points_yaw, wrap_angle
-
-        scene = self.dataset[index]
-        angle = torch.tensor(self.angle)
-        out = scene.clone(recurse=False)
-        out["gt"] = scene["gt"].clone(recurse=False)
-        boxes = scene["gt", "boxes"]
-        out["points"] = rotate_points_yaw(scene["points"], angle)
-        out["gt", "boxes"] = torch.cat([rotate_points_yaw(boxes[:, :3], angle), boxes[:, 3:6],
-                                        wrap_angle(boxes[:, 6:] + angle)], dim=1)
-        return out
+        return rotate_scene_yaw(self.dataset[index], self.angle)
 
 
 def measure(runs: Path, seed: int) -> dict:
     """{model: [(mAP@0.25, mAP@0.5) per angle]}."""
-    from eon.experiment import load_experiment
-    from eon.pipeline import eval_datasets, evaluate, load_detector
+    from eon.pipeline import eval_datasets, evaluate
 
     results = {}
-    for method, name in MODELS:
-        checkpoint = runs / f"{name}_s{seed}" / "checkpoints" / "last.pt"
-        if not checkpoint.is_file():
-            raise SystemExit(f"room_yaw: no checkpoint {checkpoint} (train it with bench/study.py --out {runs})")
-        config = load_experiment(name)
-        detector = load_detector(config, checkpoint)
+    for method, config, detector in trained_models(runs, seed):
         rooms = eval_datasets(config)["val"]
         results[method] = []
         for degrees in ANGLES_DEG:

@@ -36,19 +36,25 @@ def rooms(config, num_rooms: int, draw: int):
     return collate_scenes([dataset[i] for i in range(min(num_rooms, len(dataset)))], config.data.max_objects)
 
 
-def measure(runs: Path, num_rooms: int, draws: int, seed: int) -> dict:
-    """{model: [TurnedObjects per draw]}."""
+def trained_models(runs: Path, seed: int):
+    """(method, config, detector) of each of `MODELS` trained by bench/study.py in ``runs`` at ``seed``."""
     from eon.experiment import load_experiment
     from eon.pipeline import load_detector
-    from eon.verify import turned_objects
 
-    results = {}
     for method, name in MODELS:
         checkpoint = runs / f"{name}_s{seed}" / "checkpoints" / "last.pt"
         if not checkpoint.is_file():
-            raise SystemExit(f"turned_objects: no checkpoint {checkpoint} (train it with bench/study.py --out {runs})")
+            raise SystemExit(f"no checkpoint {checkpoint} (train it with bench/study.py --out {runs})")
         config = load_experiment(name)
-        detector = load_detector(config, checkpoint)
+        yield method, config, load_detector(config, checkpoint)
+
+
+def measure(runs: Path, num_rooms: int, draws: int, seed: int) -> dict:
+    """{model: [TurnedObjects per draw]}."""
+    from eon.verify import turned_objects
+
+    results = {}
+    for method, config, detector in trained_models(runs, seed):
         results[method] = [turned_objects(detector, rooms(config, num_rooms, draw)) for draw in range(draws)]
         print(f"{method}: {results[method][0].num_objects} objects a draw, {draws} draws", file=sys.stderr)
     return results

@@ -20,14 +20,14 @@ model:
     fp_channels: [[64], [64], [32], [32]]
   seed_head_channels: [32]
   point_head_channels: [64]
-  # RoIs (issue 31): 32 RoIs of the 256 best-scored points were spent on cars, which own most
-  # foreground points (a car ~550 of 4096 points per street, a pedestrian ~30): PointRCNN overfit
-  # on 4 streets for 300 steps covered 32% of its cars, 19% of its pedestrians and no cyclist with
-  # a RoI of IoU >= 0.5; the same checkpoint with 100 RoIs of 1024 covers 63%, 50%, 60%
-  # (OpenPCDet: 100 at test, 512 in training). Cost: a training step 1.59x (PointRCNN, 529 -> 843
-  # ms) and 1.61x (EON-PointRCNN) at 1 thread, bench/street_cost.py, mostly the RoI NMS.
-  # Points: 16384 (PointRCNN's KITTI setting) costs 2.6x / 3.0x a step over 4096 and, 500 steps in,
-  # did not make pedestrians detected either (3D AP40 moderate 0.0 at both, Car 7.3 vs 14.6).
+  # RoIs (issue 31): cars own most foreground points, so the 256 best-scored points (32 RoIs, as
+  # shipped before) were nearly all car points and pedestrians got no RoI; 100 RoIs of 1024
+  # (OpenPCDet: 100 at test, 512 in training) spread them (the probe is in the issue-31 note).
+  # Cost: a training step 1.59x (PointRCNN) and 1.61x (EON-PointRCNN) at 1 thread, by
+  # `python bench/street_cost.py`, mostly the RoI NMS; 16384 points (PointRCNN's KITTI setting)
+  # cost 2.6x / 3.0x and were not taken: `eon train street_pointrcnn data.num_points=16384
+  # eval.every_epochs=5` had Car 3D AP40 moderate 7.3 at step 500 against 14.6 at 4096, and no
+  # pedestrian at either.
   num_candidates: 1024
   num_rois: 100               # test; training keeps num_train_rois and samples roi_per_scene of them
   num_train_rois: 128

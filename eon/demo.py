@@ -142,7 +142,7 @@ def _pct(value) -> str:
 def _equivariance_lines(detectors: dict, configs: dict) -> str:
     from eon.verify import probe_batch, verify
 
-    rooms = min(TURN_SCENES, *(len(eval_datasets(config)["val"]) for config in configs.values()))
+    rooms = min(TURN_SCENES, *(config.data.procedural.num_val_scenes for config in configs.values()))
     lines = [f"equivariance of the trained models (scenes rotated by C_4; every object of {rooms} validation "
              "rooms turned in place by 0-90 deg):"]
     for method, detector in detectors.items():

@@ -65,3 +65,12 @@ def _process_alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+def take_pid_lock_or_refuse(lock: Path, busy: str) -> Path:
+    """`take_pid_lock`, or ValueError(``busy`` with ``{pid}`` replaced by the holder's pid) when
+    another process holds it; returns ``lock``."""
+    if not take_pid_lock(lock):
+        holder = Path(lock).read_text().strip() if Path(lock).is_file() else ""
+        raise ValueError(busy.replace("{pid}", holder or "?"))
+    return lock

@@ -143,11 +143,17 @@ class RandomYawRotation:
         self.generator = _generator(seed)
 
     def __call__(self, td: TensorDict) -> TensorDict:
-        angle = _uniform(self.generator, -self.max_angle, self.max_angle)
-        boxes = td["gt", "boxes"]
-        centre = rotate_points_yaw(boxes[:, :3], angle)
-        yaw = wrap_angle(boxes[:, 6:] + angle)
-        return _with(td, rotate_points_yaw(td["points"], angle), torch.cat([centre, boxes[:, 3:6], yaw], dim=1))
+        return rotate_scene_yaw(td, _uniform(self.generator, -self.max_angle, self.max_angle))
+
+
+def rotate_scene_yaw(td: TensorDict, angle) -> TensorDict:
+    """The scene (points and gt boxes) rotated by ``angle`` (radians, a float or 0-d tensor)
+    about +z through the origin."""
+    angle = torch.as_tensor(angle, dtype=td["points"].dtype)
+    boxes = td["gt", "boxes"]
+    centre = rotate_points_yaw(boxes[:, :3], angle)
+    yaw = wrap_angle(boxes[:, 6:] + angle)
+    return _with(td, rotate_points_yaw(td["points"], angle), torch.cat([centre, boxes[:, 3:6], yaw], dim=1))
 
 
 class RandomScale:

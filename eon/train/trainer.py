@@ -42,7 +42,7 @@ from tensordict.nn import TensorDictSequential
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
-from eon.locks import release_pid_lock, take_pid_lock
+from eon.locks import release_pid_lock, take_pid_lock_or_refuse
 from eon.ops.allocator import reuse_freed_memory
 from eon.train.checkpoint import FORMAT, CheckpointError, load_checkpoint, model_differences, save_checkpoint
 from eon.train.distributed import (
@@ -609,12 +609,8 @@ def lock_run_dir(run_dir: Path) -> Path:
     """Take ``run_dir/.train.lock`` (holding this process's pid) so that two trainings never write
     one run directory at once; a lock whose process is gone is taken over. Returns the lock path."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    lock = run_dir / ".train.lock"
-    if not take_pid_lock(lock):
-        holder = lock.read_text().strip() if lock.is_file() else "?"
-        raise ValueError(f"run directory {run_dir} is in use by another training (pid {holder}); "
-                         f"wait for it to end, or use another --out")
-    return lock
+    return take_pid_lock_or_refuse(run_dir / ".train.lock", f"run directory {run_dir} is in use by another "
+                                   "training (pid {pid}); wait for it to end, or use another --out")
 
 
 def _memory_mb(device: torch.device) -> float:

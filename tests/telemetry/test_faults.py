@@ -148,7 +148,8 @@ def test_a_flood_is_counted_as_dropped_and_an_oversized_payload_is_refused_unrea
     try:
         time.sleep(0.5)  # the foreign session connects
         for step in range(1, flood + 1):
-            foreign.put("eon/f/0/metrics", json.dumps({"step": step, "epoch": 0, "metrics": {"loss": 1.0}}).encode())
+            foreign.put("eon/f/0/metrics", json.dumps({"step": step, "epoch": 0, "metrics": {"loss": 1.0}}).encode(),
+                        congestion_control=zenoh.CongestionControl.BLOCK)  # losses are the monitor's, not the sender's
         foreign.put("eon/f/0/metrics", b'{"step": 1, "epoch": 0, "metrics": {"loss": "' + b"x" * (2 << 20) + b'"}}')
         deadline = time.monotonic() + 10
         while (monitor.dropped < flood - 4 or not monitor.oversized) and time.monotonic() < deadline:

@@ -50,7 +50,7 @@ from eon.data.readers.prepare import _readable_cache, progress_line, write_cache
 from eon.data.readers.scan2cad import prepared_scenes, read_cache
 from eon.data.readers.scannet import instance_from_boxes
 from eon.data.schema import make_scene
-from eon.locks import release_pid_lock, take_pid_lock
+from eon.locks import release_pid_lock, take_pid_lock_or_refuse
 
 SYMMETRY_WORDS = {"none": SYMMETRY_NONE, "2-fold": SYMMETRY_TWO_FOLD, "4-fold": SYMMETRY_FOUR_FOLD,
                   "round": SYMMETRY_INFINITE}
@@ -395,63 +395,54 @@ def prepare_custom(points_dir, labels_dir, out_dir, classes_file=None, splits_di
 
     out_dir.mkdir(parents=True, exist_ok=True)
     lock = out_dir / PREPARE_LOCK
-    if not take_pid_lock(lock):
-        holder = lock.read_text().strip() if lock.is_file() else "?"
-        raise ValueError(f"{out_dir}: another `eon prepare custom` (pid {holder or '?'}) is writing this folder; "
-                         "wait for it to finish, or give another --out")
-    try:
-        return _prepare_into(out_dir, scenes, clouds, label_files, classes, symmetry, splits, report, up_axis,
-                             units, bin_features, progress)
+    take_pid_lock_or_refuse(lock, f"{out_dir}: another `eon prepare custom` (pid {{pid}}) is writing this folder; "
+                                  "wait for it to finish, or give another --out")
+    try:  # dataset.json goes first and comes back last: a run killed half way (scenes of two class
+        # lists, say) leaves no folder to train on
+        (out_dir / INFO_FILE).unlink(missing_ok=True)
+        options = {"up_axis": up_axis, "units": units, "bin_features": bin_features,
+                   "classes": list(classes), "symmetry": list(symmetry)}
+        scale_flags = []
+        for i, scene in enumerate(scenes):
+            if progress:
+                progress_line("prepare custom", i + 1, len(scenes), scene)
+            target = out_dir / f"{scene}.npz"
+            fingerprint = _fingerprint(clouds[scene], label_files[scene], options)
+            if target.exists() and _cache_fingerprint(target) == fingerprint:
+                report.skipped.append(scene)
+                continue
+            arrays, scene_problems, scene_warnings = _prepare_scene(clouds[scene], label_files[scene], classes,
+                                                                    symmetry, options)
+            report.warnings += scene_warnings
+            if scene_problems:
+                report.failed[scene] = scene_problems
+                report.problems += scene_problems
+                if target.exists() and _readable_cache(target):
+                    report.kept.append(scene)
+                continue
+            arrays["fingerprint"] = np.array(fingerprint)
+            colours = arrays["features"][:, :3]
+            if colours.shape[1] == 3 and colours.size and 1 < colours.max() <= 255 and colours.min() >= 0:
+                report.warnings.append(f"{clouds[scene]}: its first 3 feature columns span [0, {colours.max():g}], like "
+                                       "8-bit RGB; colour models (data.use_color) need RGB in [0, 1]: divide by 255")
+            reason = scale_problem(arrays["points"], arrays["boxes"])
+            if reason:
+                scale_flags.append(f"{clouds[scene].name}: {reason}")
+            write_cache(target, arrays)
+            report.written.append(scene)
+
+        prepared = [s for s in scenes if (out_dir / f"{s}.npz").exists()]
+        for split, names in splits.items():
+            _write_text(out_dir / f"{split}.txt", "".join(f"{n}\n" for n in names))
+            report.splits[split] = len(set(names) & set(prepared))
+        report.info, report.points_per_object = _dataset_info(out_dir, prepared, classes, symmetry, options)
+        _write_text(out_dir / INFO_FILE, json.dumps(report.info, indent=2) + "\n")
+        if scale_flags and units == "m":
+            report.warnings.append(f"{len(scale_flags)} scene(s) look like millimetres read as metres "
+                                   f"({scale_flags[0]}); if so, rerun with --units mm")
+        return report
     finally:
         release_pid_lock(lock)
-
-
-def _prepare_into(out_dir: Path, scenes, clouds, label_files, classes, symmetry, splits, report, up_axis, units,
-                  bin_features, progress) -> CustomPrepareReport:
-    """`prepare_custom`'s writing part, under its lock. dataset.json goes first and comes back
-    last: a run killed half way (scenes of two class lists, say) leaves no folder to train on."""
-    (out_dir / INFO_FILE).unlink(missing_ok=True)
-    options = {"up_axis": up_axis, "units": units, "bin_features": bin_features,
-               "classes": list(classes), "symmetry": list(symmetry)}
-    scale_flags = []
-    for i, scene in enumerate(scenes):
-        if progress:
-            progress_line("prepare custom", i + 1, len(scenes), scene)
-        target = out_dir / f"{scene}.npz"
-        fingerprint = _fingerprint(clouds[scene], label_files[scene], options)
-        if target.exists() and _cache_fingerprint(target) == fingerprint:
-            report.skipped.append(scene)
-            continue
-        arrays, scene_problems, scene_warnings = _prepare_scene(clouds[scene], label_files[scene], classes,
-                                                                symmetry, options)
-        report.warnings += scene_warnings
-        if scene_problems:
-            report.failed[scene] = scene_problems
-            report.problems += scene_problems
-            if target.exists() and _readable_cache(target):
-                report.kept.append(scene)
-            continue
-        arrays["fingerprint"] = np.array(fingerprint)
-        colours = arrays["features"][:, :3]
-        if colours.shape[1] == 3 and colours.size and 1 < colours.max() <= 255 and colours.min() >= 0:
-            report.warnings.append(f"{clouds[scene]}: its first 3 feature columns span [0, {colours.max():g}], like "
-                                   "8-bit RGB; colour models (data.use_color) need RGB in [0, 1]: divide by 255")
-        reason = scale_problem(arrays["points"], arrays["boxes"])
-        if reason:
-            scale_flags.append(f"{clouds[scene].name}: {reason}")
-        write_cache(target, arrays)
-        report.written.append(scene)
-
-    prepared = [s for s in scenes if (out_dir / f"{s}.npz").exists()]
-    for split, names in splits.items():
-        _write_text(out_dir / f"{split}.txt", "".join(f"{n}\n" for n in names))
-        report.splits[split] = len(set(names) & set(prepared))
-    report.info, report.points_per_object = _dataset_info(out_dir, prepared, classes, symmetry, options)
-    _write_text(out_dir / INFO_FILE, json.dumps(report.info, indent=2) + "\n")
-    if scale_flags and units == "m":
-        report.warnings.append(f"{len(scale_flags)} scene(s) look like millimetres read as metres "
-                               f"({scale_flags[0]}); if so, rerun with --units mm")
-    return report
 
 
 def _read_splits(splits_dir: Path, scenes: list[str], problems: list[str]) -> tuple[dict[str, list[str]], str]:
