@@ -10,9 +10,12 @@ from pathlib import Path
 from eon.locks import release_pid_lock, take_pid_lock
 
 
-def _contend(path: str, trials: int, log: str) -> None:
-    held = []
-    for _ in range(trials):
+def _contend(path: str, takes: int, log: str, start_at: float) -> None:
+    """From ``start_at`` (time.time()), try the lock until it was taken ``takes`` times (or 30 s
+    passed); log each holding interval."""
+    time.sleep(max(start_at - time.time(), 0.0))  # both processes start racing together
+    held, deadline = [], time.monotonic() + 30
+    while len(held) < takes and time.monotonic() < deadline:
         if take_pid_lock(Path(path)):
             start = time.monotonic()
             time.sleep(0.001)
@@ -24,14 +27,16 @@ def _contend(path: str, trials: int, log: str) -> None:
 def test_racing_processes_never_hold_the_lock_together(tmp_path):
     context = mp.get_context("spawn")
     logs = [tmp_path / f"held{i}.txt" for i in range(2)]
-    workers = [context.Process(target=_contend, args=(str(tmp_path / "run.lock"), 300, str(log))) for log in logs]
+    workers = [context.Process(target=_contend, args=(str(tmp_path / "run.lock"), 40, str(log), time.time() + 3)) for log in logs]
     for w in workers:
         w.start()
     for w in workers:
         w.join(60)
         assert w.exitcode == 0
     intervals = sorted(tuple(map(float, line.split())) for log in logs for line in log.read_text().splitlines())
-    assert len(intervals) > 50  # both really competed and took it many times
+    # both really competed and took it many times (a fixed number of tries was not: a process whose
+    # tries all fell while the other held the lock took it 27 times in 600 tries once)
+    assert all(len(log.read_text().splitlines()) == 40 for log in logs)
     overlaps = sum(1 for (_, end), (start, _) in zip(intervals, intervals[1:]) if start < end)
     assert overlaps == 0
 
