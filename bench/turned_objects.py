@@ -36,12 +36,13 @@ def rooms(config, num_rooms: int, draw: int):
     return collate_scenes([dataset[i] for i in range(min(num_rooms, len(dataset)))], config.data.max_objects)
 
 
-def trained_models(runs: Path, seed: int):
-    """(method, config, detector) of each of `MODELS` trained by bench/study.py in ``runs`` at ``seed``."""
+def trained_models(runs: Path, seed: int, models=MODELS):
+    """(method, config, detector) of each (method, config name) of ``models`` trained by
+    bench/study.py in ``runs`` at ``seed``."""
     from eon.experiment import load_experiment
     from eon.pipeline import load_detector
 
-    for method, name in MODELS:
+    for method, name in models:
         checkpoint = runs / f"{name}_s{seed}" / "checkpoints" / "last.pt"
         if not checkpoint.is_file():
             raise SystemExit(f"no checkpoint {checkpoint} (train it with bench/study.py --out {runs})")
@@ -81,18 +82,29 @@ def table(results: dict) -> str:
 
 
 def plot(results: dict, png: Path) -> Path:
-    """Matched IoU and detection rate against the angle, a line per model (PIL, no viewer needed)."""
+    """Matched IoU and detection rate against the angle, a line per model."""
+    angles = next(iter(results.values()))[0].angles_deg
+    panels = []
+    for title, field in (("matched 3D IoU", "iou"), ("detected (IoU >= 0.25)", "rate")):
+        lines = {method: [sum((d.rate[i] if field == "rate" else d.iou[i][0]) for d in draws) / len(draws)
+                          for i in range(len(angles))] for method, draws in results.items()}
+        panels.append((f"{title} vs angle the objects are turned (deg)", lines))
+    return plot_lines(png, angles, panels, COLORS)
+
+
+def plot_lines(png: Path, xs, panels, colors: dict, top: float = 1.0) -> Path:
+    """Side-by-side panels of lines over ``xs`` (0-90 degrees): ``panels`` is [(title, {name:
+    [y per x]})], y in [0, top]; drawn with PIL (no viewer needed)."""
     from PIL import Image, ImageDraw
 
-    width, height, pad = 1100, 420, 60
+    width, height, pad = 550 * len(panels), 420, 60
     image = Image.new("RGB", (width, height), "white")
     draw = ImageDraw.Draw(image)
-    panels = [("matched 3D IoU", "iou", 1.0), ("detected (IoU >= 0.25)", "rate", 1.0)]
-    panel_w = (width - 3 * pad) // 2
-    for p, (title, field, top) in enumerate(panels):
+    panel_w = (width - (len(panels) + 1) * pad) // len(panels)
+    for p, (title, lines) in enumerate(panels):
         x0, y0, x1, y1 = pad + p * (panel_w + pad), pad, pad + p * (panel_w + pad) + panel_w, height - pad
         draw.rectangle([x0, y0, x1, y1], outline="black")
-        draw.text((x0, y0 - 20), f"{title} vs angle the objects are turned (deg)", fill="black")
+        draw.text((x0, y0 - 20), title, fill="black")
         for tick in range(0, 91, 15):
             x = x0 + (x1 - x0) * tick / 90
             draw.line([x, y1, x, y1 + 5], fill="black")
@@ -101,15 +113,12 @@ def plot(results: dict, png: Path) -> Path:
             y = y1 - (y1 - y0) * k / 4
             draw.line([x0 - 5, y, x0, y], fill="black")
             draw.text((x0 - 32, y - 6), f"{top * k / 4:.2f}", fill="black")
-        for m, (method, draws) in enumerate(results.items()):
-            angles = draws[0].angles_deg
-            values = [sum((d.rate[i] if field == "rate" else d.iou[i][0]) for d in draws) / len(draws)
-                      for i in range(len(angles))]
-            points = [(x0 + (x1 - x0) * a / 90, y1 - (y1 - y0) * v / top) for a, v in zip(angles, values)]
-            draw.line(points, fill=COLORS[method], width=3)
+        for m, (name, values) in enumerate(lines.items()):
+            points = [(x0 + (x1 - x0) * a / 90, y1 - (y1 - y0) * v / top) for a, v in zip(xs, values)]
+            draw.line(points, fill=colors[name], width=3)
             for x, y in points:
-                draw.ellipse([x - 3, y - 3, x + 3, y + 3], fill=COLORS[method])
-            draw.text((x0 + 10, y0 + 10 + 16 * m), method, fill=COLORS[method])
+                draw.ellipse([x - 3, y - 3, x + 3, y + 3], fill=colors[name])
+            draw.text((x0 + 10, y0 + 10 + 16 * m), name, fill=colors[name])
     png.parent.mkdir(parents=True, exist_ok=True)
     image.save(png)
     return png
