@@ -43,6 +43,10 @@ class ProceduralDataConfig:
     density: float = 450.0
     room_orientation: Literal["aligned", "random"] = "aligned"  # walls on the axes (ScanNet-like) or any yaw
     room_jitter_degrees: float = 5.0  # "aligned": uniform yaw jitter of the whole room, degrees
+    # "full": the whole room (ScanNet-like); "single": one Kinect-like depth frame in SUN RGB-D's
+    # upright camera frame (walls at the camera's yaw), which needs occlusion and leaves noise,
+    # density, room_orientation and room_jitter_degrees at their defaults (ProceduralIndoor)
+    view: Literal["full", "single"] = "full"
     cache: bool = False  # keep generated scenes in memory (before resampling/augmentation)
     # also keep them in this folder, one file per split and room settings, for later runs (the
     # demo's two models share their rooms this way); None: generate in every run
@@ -53,6 +57,10 @@ class ProceduralDataConfig:
             raise ValueError("num_train_scenes and num_val_scenes must be >= 1")
         if self.cache_dir is not None and (not isinstance(self.cache_dir, str) or not self.cache_dir.strip()):
             raise ValueError(f"cache_dir must be a folder path or null, got {self.cache_dir!r}")
+        from eon.data.synthetic.indoor.dataset import check_view
+
+        check_view(self.view, self.occlusion, self.room_orientation, self.room_jitter_degrees, self.noise,
+                   self.density)
 
 
 @dataclass

@@ -51,6 +51,7 @@ def _procedural(data, split):
     scenes = ProceduralIndoor(
         split, num, seed=p.seed, orientation=p.orientation, occlusion=p.occlusion, noise=p.noise,
         density=p.density, room_orientation=p.room_orientation, room_jitter_degrees=p.room_jitter_degrees,
+        view=p.view,
     )
     if p.cache_dir is not None:
         return RoomFileCache(scenes, p.cache_dir)

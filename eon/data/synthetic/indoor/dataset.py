@@ -1,4 +1,4 @@
-"""Procedural rooms, part 3: `ProceduralIndoor` (scene i built deterministically from (split, seed,
+"""Procedural rooms, part 4: `ProceduralIndoor` (scene i built deterministically from (split, seed,
 i)) and `RoomFileCache` (the rooms generated once and kept in a folder)."""
 
 from __future__ import annotations
@@ -18,10 +18,14 @@ from torch.utils.data import Dataset
 
 from eon.data.classes import SCAN2CAD_CLASSES
 from eon.data.schema import make_scene
+from eon.data.synthetic.indoor.camera import KINECT_DEPTH_RANGE, KINECT_FOV_DEGREES, DepthCamera, single_view
 from eon.data.synthetic.indoor.layout import _Room, _background, _compose, _place_objects, _rotation_2d, _visible
 from eon.data.synthetic.indoor.shapes import _sample_surfaces
 
 SPLITS = ("train", "val", "unusual")
+VIEWS = ("full", "single")
+# the full view's settings, which the single view leaves at these defaults (check_view)
+_FULL_VIEW_DEFAULTS = {"room_orientation": "aligned", "room_jitter_degrees": 5.0, "noise": 0.01, "density": 450.0}
 
 
 class ProceduralIndoor(Dataset):
@@ -30,8 +34,15 @@ class ProceduralIndoor(Dataset):
 
     split: "train" | "val" | "unusual" (object orientations unusual for the layout).
     orientation: "layout" (realistic) | "uniform" (any yaw); the "unusual" split needs "layout".
-    occlusion: single-view occlusion from a virtual camera in the room. noise: sensor noise
-    std in metres. density: surface samples per square metre. transform: applied to each scene.
+    view: "full" (ScanNet-like: the room's surfaces sampled at ``density`` samples per square metre
+    with Gaussian ``noise`` std in metres; with ``occlusion``, what one point in the room sees all
+    around; then turned by ``room_orientation`` / ``room_jitter_degrees``) | "single" (SUN
+    RGB-D-like: one frame of a Kinect-like depth camera of ``fov_degrees`` (horizontal, vertical)
+    and ``depth_range`` (near, far metres of depth), `camera.single_view`, in SUN RGB-D's upright
+    depth frame: origin at the camera, z up, +y its heading, so the walls stand at the camera's yaw).
+    The single view refuses occlusion=False and values other than the defaults of noise, density,
+    room_orientation and room_jitter_degrees, which it does not use.
+    min_object_points: objects seen with fewer points are removed. transform: applied to each scene.
     """
 
     def __init__(
@@ -41,11 +52,14 @@ class ProceduralIndoor(Dataset):
         seed: int = 0,
         orientation: str = "layout",
         occlusion: bool = True,
-        noise: float = 0.01,
-        density: float = 450.0,
+        noise: float = _FULL_VIEW_DEFAULTS["noise"],
+        density: float = _FULL_VIEW_DEFAULTS["density"],
         min_object_points: int = 30,
-        room_orientation: str = "aligned",
-        room_jitter_degrees: float = 5.0,
+        room_orientation: str = _FULL_VIEW_DEFAULTS["room_orientation"],
+        room_jitter_degrees: float = _FULL_VIEW_DEFAULTS["room_jitter_degrees"],
+        view: str = "full",
+        fov_degrees: tuple[float, float] = KINECT_FOV_DEGREES,
+        depth_range: tuple[float, float] = KINECT_DEPTH_RANGE,
         transform=None,
     ):
         if split not in SPLITS:
@@ -62,6 +76,7 @@ class ProceduralIndoor(Dataset):
             )
         if not 0.0 <= room_jitter_degrees <= 180.0:
             raise ValueError(f"ProceduralIndoor: room_jitter_degrees must be in [0, 180], got {room_jitter_degrees}")
+        check_view(view, occlusion, room_orientation, room_jitter_degrees, noise, density, fov_degrees, depth_range)
         if num_scenes < 0 or noise < 0 or density <= 0:
             raise ValueError(
                 f"ProceduralIndoor: need num_scenes >= 0, noise >= 0, density > 0 "
@@ -72,6 +87,8 @@ class ProceduralIndoor(Dataset):
         self.occlusion, self.noise, self.density = occlusion, float(noise), float(density)
         self.min_object_points = int(min_object_points)
         self.room_orientation, self.room_jitter_degrees = room_orientation, float(room_jitter_degrees)
+        self.view = view
+        self.fov_degrees, self.depth_range = tuple(map(float, fov_degrees)), tuple(map(float, depth_range))
         self.transform = transform
         self.classes = SCAN2CAD_CLASSES
 
@@ -89,6 +106,16 @@ class ProceduralIndoor(Dataset):
         return np.random.default_rng([zlib.crc32(self.split.encode()), self.seed, index])
 
     def generate(self, index: int):
+        return self._generate(index)[0]
+
+    def camera(self, index: int) -> DepthCamera:
+        """The depth camera scene ``index`` was seen from (view="single"; generates the scene)."""
+        if self.view != "single":
+            raise ValueError(f"ProceduralIndoor: view={self.view!r} has no depth camera; use view='single'")
+        return self._generate(int(index))[1]
+
+    def _generate(self, index: int):
+        """(scene, the DepthCamera of the single view or None)."""
         rng = self.rng(index)
         classes, groups = _compose(rng)
         side = math.sqrt(2.2 * len(classes) + 8.0)
@@ -97,33 +124,28 @@ class ProceduralIndoor(Dataset):
         objects = _place_objects(rng, self.mode, room, classes, groups)
         height = rng.uniform(2.4, 3.0)
         background = _background(rng, room, height, int(rng.integers(3, 10)))
-
-        # sample everything in local frames; owner 0 is the background (already in the room frame)
-        shapes = [background] + [o[1] for o in objects]
-        local, normals, owner = _sample_surfaces(rng, shapes, self.density)
+        shapes = [background] + [o[1] for o in objects]  # owner 0 is the background (already in the room frame)
         extents = np.array([[0.0] * 6] + [np.concatenate(o[1].extents()) for o in objects])  # [1+K,6]
         poses = np.array([[0.0, 0.0, 0.0]] + [o[3:6] for o in objects])  # x, y, yaw
-        local = local + rng.normal(0.0, self.noise, local.shape) if self.noise > 0 else local
-        obj = owner > 0
-        # clip into the tight box, 0.1 mm inside so float32 rounding keeps points in
-        local[obj] = np.clip(local[obj], extents[owner[obj], :3] + 1e-4, extents[owner[obj], 3:] - 1e-4)
-        c, s = np.cos(poses[:, 2])[owner], np.sin(poses[:, 2])[owner]
-        points = np.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1], local[:, 2]], 1)
-        points[:, :2] += poses[owner, :2]
-        nx, ny = normals[:, 0], normals[:, 1]
-        normals = np.stack([c * nx - s * ny, s * nx + c * ny, normals[:, 2]], 1)
-
         boxes = []
         for k, (cls, shape, symmetry, x, y, yaw) in enumerate(objects):
             lo, hi = extents[k + 1, :3], extents[k + 1, 3:]
             centre = _rotation_2d(yaw) @ ((lo[:2] + hi[:2]) / 2) + np.array([x, y])
             boxes.append([centre[0], centre[1], (lo[2] + hi[2]) / 2, *(hi - lo), yaw])
         boxes = np.array(boxes, dtype=np.float64).reshape(-1, 7)
+
+        camera = None
+        if self.view == "single":
+            fov = tuple(math.radians(a) for a in self.fov_degrees)
+            points, owner, camera = single_view(rng, room, height, shapes, poses, boxes, fov, self.depth_range,
+                                                self.min_object_points)
+            seen = np.ones(len(points), dtype=bool)
+        else:
+            points, owner, seen = self._full_view(rng, room, height, shapes, extents, poses)
+        obj = owner > 0
         keep = obj.copy()  # objects occupy their boxes: drop the background inside them
         keep[~obj] = ~_inside_any(points[~obj], boxes)
-        if self.occlusion:
-            keep &= _visible(points, normals, self._camera(rng, room, height), 1.2)
-        points, owner = points[keep], owner[keep]
+        points, owner = points[keep & seen], owner[keep & seen]
 
         # objects hidden (almost) entirely are removed, with their points
         counts = np.bincount(owner, minlength=len(objects) + 1)[1:]
@@ -134,18 +156,22 @@ class ProceduralIndoor(Dataset):
         instance = new_id[owner]
         points, instance = points[instance >= -1], instance[instance >= -1]
 
-        # turn the whole room (by a uniform yaw, or a small jitter off the axes), shuffle the points
-        jitter = math.radians(self.room_jitter_degrees)
-        room_yaw = rng.uniform(-math.pi, math.pi) if self.room_orientation == "random" else rng.uniform(-jitter, jitter)
-        rot = _rotation_2d(room_yaw)
-        points[:, :2] = points[:, :2] @ rot.T
         boxes = boxes[kept]
+        if camera is not None:  # into the upright depth frame: origin at the camera, its heading +y
+            points -= camera.position
+            boxes[:, :3] -= camera.position
+            frame_yaw = camera.frame_yaw
+        else:  # turn the whole room (by a uniform yaw, or a small jitter off the axes)
+            jitter = math.radians(self.room_jitter_degrees)
+            frame_yaw = rng.uniform(-math.pi, math.pi) if self.room_orientation == "random" else rng.uniform(-jitter, jitter)
+        rot = _rotation_2d(frame_yaw)
+        points[:, :2] = points[:, :2] @ rot.T
         boxes[:, :2] = boxes[:, :2] @ rot.T
-        boxes[:, 6] += room_yaw
-        order = rng.permutation(len(points))
+        boxes[:, 6] += frame_yaw
+        order = rng.permutation(len(points))  # shuffle the points
         labels = [objects[k][0] for k in kept]
         symmetry = [objects[k][2] for k in kept]
-        return make_scene(
+        scene = make_scene(
             torch.from_numpy(points[order]).float(),
             None,
             torch.from_numpy(instance[order]),
@@ -155,6 +181,25 @@ class ProceduralIndoor(Dataset):
             index,
             source=f"ProceduralIndoor({self.split}, seed={self.seed})[{index}]",
         )
+        return scene, camera
+
+    def _full_view(self, rng, room: _Room, height: float, shapes: list, extents: np.ndarray, poses: np.ndarray):
+        """The surfaces sampled at ``density`` with ``noise`` (an object's points clipped into its
+        extents [1+K,6]), and what a camera seeing all around sees: (points [M,3] room frame,
+        owner [M], seen bool [M])."""
+        local, normals, owner = _sample_surfaces(rng, shapes, self.density)
+        local = local + rng.normal(0.0, self.noise, local.shape) if self.noise > 0 else local
+        obj = owner > 0
+        # clip into the tight box, 0.1 mm inside so float32 rounding keeps points in
+        local[obj] = np.clip(local[obj], extents[owner[obj], :3] + 1e-4, extents[owner[obj], 3:] - 1e-4)
+        c, s = np.cos(poses[:, 2])[owner], np.sin(poses[:, 2])[owner]
+        points = np.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1], local[:, 2]], 1)
+        points[:, :2] += poses[owner, :2]
+        if not self.occlusion:
+            return points, owner, np.ones(len(points), dtype=bool)
+        nx, ny = normals[:, 0], normals[:, 1]
+        normals = np.stack([c * nx - s * ny, s * nx + c * ny, normals[:, 2]], 1)
+        return points, owner, _visible(points, normals, self._camera(rng, room, height), 1.2)
 
     @staticmethod
     def _camera(rng, room: _Room, height: float) -> np.ndarray:
@@ -165,6 +210,30 @@ class ProceduralIndoor(Dataset):
             if room.fits(probe, margin=0.0):
                 break
         return np.array([xy[0], xy[1], min(rng.uniform(1.3, 1.8), height - 0.2)])
+
+
+def check_view(view, occlusion, room_orientation, room_jitter_degrees, noise, density,
+               fov_degrees=KINECT_FOV_DEGREES, depth_range=KINECT_DEPTH_RANGE) -> None:
+    """ValueError unless the settings make sense for ``view`` (the full view's settings at their
+    defaults for the single view, a field of view and depth range a camera can have)."""
+    if view not in VIEWS:
+        raise ValueError(f"ProceduralIndoor: unknown view {view!r}; use 'full' or 'single'")
+    if len(fov_degrees) != 2 or not all(0 < a < 180 for a in fov_degrees):
+        raise ValueError(f"ProceduralIndoor: fov_degrees must be (horizontal, vertical) in (0, 180), got {fov_degrees}")
+    if len(depth_range) != 2 or not 0 < depth_range[0] < depth_range[1]:
+        raise ValueError(f"ProceduralIndoor: depth_range must be (near, far) with 0 < near < far, got {depth_range}")
+    if view != "single":
+        return
+    if not occlusion:
+        raise ValueError("ProceduralIndoor: view='single' is what one camera sees; occlusion=False has no single view")
+    given = {"room_orientation": room_orientation, "room_jitter_degrees": room_jitter_degrees, "noise": noise,
+             "density": density}
+    changed = [f"{k}={v!r} (default {_FULL_VIEW_DEFAULTS[k]!r})" for k, v in given.items() if v != _FULL_VIEW_DEFAULTS[k]]
+    if changed:
+        raise ValueError(
+            f"ProceduralIndoor: view='single' does not use {', '.join(changed)}: in a single view the camera's heading "
+            "sets the room's yaw in the frame, the sensor's rays the point density and Kinect's depth noise the "
+            "noise; leave these at their defaults")
 
 
 def _inside_any(points: np.ndarray, boxes: np.ndarray, cell: float = 0.1) -> np.ndarray:

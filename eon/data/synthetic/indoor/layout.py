@@ -1,5 +1,6 @@
 """Procedural rooms, part 2: the room (walls, floor, clutter), where its objects stand (layout,
-uniform or unusual orientations) and what a single virtual camera sees (occlusion)."""
+uniform or unusual orientations) and what one point in the room sees all around (the full view's
+occlusion)."""
 
 from __future__ import annotations
 

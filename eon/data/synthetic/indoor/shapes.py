@@ -65,6 +65,19 @@ class _Shape:
         return np.min(lows, 0), np.max(highs, 0)
 
 
+def _box_faces(shape: _Shape) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The kept faces of the shape's boxes as parallelograms (origin + s u + t v, s, t in [0, 1]):
+    (origin, u, v, outward normal), each [F,3] in the local frame."""
+    b = np.asarray(shape.boxes).reshape(-1, 13)
+    lo, size = b[:, None, 0:3], b[:, None, 3:6] - b[:, None, 0:3]  # [B,1,3]
+    keep = b[:, 6:12] > 0  # [B,6]
+    origin = (lo + _FACE_ORIGIN * size)[keep]
+    u, v = (_FACE_U * size)[keep], (_FACE_V * size)[keep]
+    sign = np.where(b[:, 12:13] > 0, -1.0, 1.0)[:, :, None]  # inward boxes flip normals
+    normal = (_FACE_NORMAL * sign)[keep]
+    return origin, u, v, normal
+
+
 def _sample_surfaces(rng: np.random.Generator, shapes: list[_Shape], density: float):
     """Area-proportional samples of every shape: (points [M,3] local, normals [M,3], owner [M]).
 
@@ -73,13 +86,7 @@ def _sample_surfaces(rng: np.random.Generator, shapes: list[_Shape], density: fl
     points, normals, owners = [], [], []
     for owner, shape in enumerate(shapes):
         if shape.boxes:
-            b = np.asarray(shape.boxes)
-            lo, size = b[:, None, 0:3], b[:, None, 3:6] - b[:, None, 0:3]  # [B,1,3]
-            keep = b[:, 6:12] > 0  # [B,6]
-            origin = (lo + _FACE_ORIGIN * size)[keep]
-            u, v = (_FACE_U * size)[keep], (_FACE_V * size)[keep]
-            sign = np.where(b[:, 12:13] > 0, -1.0, 1.0)[:, :, None]  # inward boxes flip normals
-            normal = (_FACE_NORMAL * sign)[keep]
+            origin, u, v, normal = _box_faces(shape)
             area = np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1)
             face = np.repeat(np.arange(len(area)), rng.poisson(density * area))
             st = rng.random((len(face), 2))
