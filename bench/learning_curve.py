@@ -25,8 +25,7 @@ sys.path.insert(0, str(REPO))
 from bench.screenshots import check_size  # noqa: E402
 from bench.study import EXTEND_EPOCHS, MAIN_CONFIGS, SHIPPED_EPOCHS  # noqa: E402
 from bench.study_runs import continuation_name, run_name  # noqa: E402
-from dashboards.curves import write_learning_curves  # noqa: E402
-from dashboards.screenshot import render  # noqa: E402
+from dashboards.curves import learning_curve_picture  # noqa: E402
 
 
 def study_run_dirs(runs: Path, epochs: int, extend_epochs: int) -> dict[str, list[Path]]:
@@ -58,13 +57,13 @@ def main(argv=None) -> int:
     if not any(runs.values()):
         patterns = ", ".join(run_name(name, "*", epochs) for _, name in MAIN_CONFIGS)
         raise SystemExit(f"learning_curve: no runs {patterns} in {args.runs}")
-    curves = write_learning_curves(args.rrd, runs)
+    curves = learning_curve_picture(args.rrd, args.png, runs)
     for method, by_split in curves.items():
         for split, curve in by_split.items():
             points = ", ".join(f"{step}: {100 * value:.1f}" for step, value, _ in curve)
             print(f"{method:<12} {split:<8} {points}")
     print(f"wrote {args.rrd} (open it with: rerun {args.rrd})")
-    check_size(render(args.rrd, args.png, size=(1200, 560)))
+    check_size(args.png)
     return 0
 
 

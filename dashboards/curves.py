@@ -1,5 +1,6 @@
 """Learning curves of finished runs, from their eval files: mAP vs step per detector, one plot per
-split, as a rerun recording (the study's picture: bench/learning_curve.py).
+split, as a rerun recording and the viewer's picture of it (the study's picture,
+bench/learning_curve.py, and `eon runs --plot`).
 
 A run directory's ``eval.jsonl`` has one line per evaluation during training:
 ``{"step", "epoch", "results": {split: {"mAP@0.25": fraction, ...}}}``. Entity layout::
@@ -46,6 +47,12 @@ def mean_curve(run_dirs: Sequence, split: str, key: str = "mAP@0.25") -> list[tu
     return [(step, statistics.mean(values), len(values)) for step, values in sorted(by_step.items())]
 
 
+def percent(key: str, value: float) -> float:
+    """An evaluation number in percent: the indoor evaluator's (``mAP@0.25``, ``AP@0.5``...) are
+    fractions, the KITTI summary's (``mAP/3d_R40_moderate``) already percent."""
+    return 100 * value if "@" in key else value
+
+
 def curve_entity(split: str, method: str) -> str:
     return entity("curves", split, method)
 
@@ -64,7 +71,7 @@ def log_learning_curves(rec: rr.RecordingStream, runs: Mapping[str, Sequence], s
             rec.log(path, rr.SeriesPoints(colors=color, names=method, markers="circle", marker_sizes=4), static=True)
             for step, value, _ in curve:
                 rec.set_time("step", sequence=step)
-                rec.log(path, rr.Scalars(100 * value))
+                rec.log(path, rr.Scalars(percent(key, value)))
     return curves
 
 
@@ -101,4 +108,15 @@ def write_learning_curves(path, runs: Mapping[str, Sequence], splits: Sequence[s
     rec.log("curves/about", rr.TextDocument(text, media_type="text/markdown"), static=True)
     rec.flush()
     rec.disconnect()
+    return curves
+
+
+def learning_curve_picture(rrd, png, runs: Mapping[str, Sequence], splits: Sequence[str] = ("val", "unusual"),
+                           key: str = "mAP@0.25", size: tuple[int, int] = (1200, 560)) -> dict:
+    """`write_learning_curves` to ``rrd``, then what the rerun viewer shows of it to ``png``
+    (`dashboards.screenshot.render`: needs Xvfb and a Vulkan driver); returns the curves."""
+    from dashboards.screenshot import render
+
+    curves = write_learning_curves(rrd, runs, splits, key)
+    render(rrd, png, size=size)
     return curves

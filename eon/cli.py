@@ -290,6 +290,13 @@ def cmd_monitor(args) -> int:
     return monitor_main(args.monitor_args)
 
 
+def cmd_runs(args) -> int:
+    from eon.runs import runs_report
+
+    print(runs_report(args.run_dirs, plot=args.plot))
+    return 0
+
+
 def cmd_launch(args) -> int:
     from eon.train.distributed import launch
 
@@ -439,6 +446,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("monitor", help="watch training runs live (zenoh -> rerun)", add_help=False)
     p.add_argument("monitor_args", nargs=argparse.REMAINDER)
     p.set_defaults(func=cmd_monitor)
+
+    p = sub.add_parser("runs", help="one table of training runs: config, status, steps, time, final and best "
+                       "mAP, changed settings (--plot: their learning curves)")
+    p.add_argument("run_dirs", nargs="+", metavar="DIR", help="run directories (or folders of them), e.g. runs/*")
+    p.add_argument("--plot", default=None, metavar="FILE",
+                   help="also draw their val/unusual mAP vs step: FILE.rrd (a rerun recording) or FILE.png "
+                        "(the viewer's picture; needs Xvfb and a Vulkan driver)")
+    p.set_defaults(func=cmd_runs)
 
     p = sub.add_parser("launch", help="distributed training with torchrun")
     p.add_argument("--nproc", type=positive_int, required=True)

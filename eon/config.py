@@ -202,6 +202,18 @@ def to_dict(obj) -> Any:
     return obj
 
 
+def flatten(tree: dict, sep: str = ".") -> dict[str, Any]:
+    """The leaves of a nested mapping by their joined keys: ``{"train": {"lr": 1e-3}}`` ->
+    ``{"train.lr": 1e-3}`` (lists are leaves)."""
+    flat = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            flat.update({f"{key}{sep}{inner}": leaf for inner, leaf in flatten(value, sep).items()})
+        else:
+            flat[str(key)] = value
+    return flat
+
+
 def _convert(tp, value, source: str, key: str):
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)

@@ -57,6 +57,15 @@ def release_pid_lock(lock: Path) -> None:
     os.close(fd)
 
 
+def live_holder(lock: Path) -> int | None:
+    """The pid written in ``lock`` when that process is alive (it holds the lock), else None."""
+    try:
+        pid = int(Path(lock).read_text().strip() or 0)
+    except (OSError, ValueError):
+        return None
+    return pid if pid and _process_alive(pid) else None
+
+
 def _process_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)

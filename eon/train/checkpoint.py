@@ -10,6 +10,8 @@ so it loads with ``weights_only=True``. Its keys (written by `eon.train.trainer.
 - ``train_config``: the `TrainConfig` as a dict; ``world_size``
 - ``seed``: every random stream of the run is re-derived from (seed, step / epoch, index, rank),
   so together with ``step`` this is the complete RNG state of the run (see trainer.py).
+- ``elapsed_s``: wall-clock seconds the run has trained so far, over all its sessions (absent in
+  checkpoints older than it)
 """
 
 from __future__ import annotations

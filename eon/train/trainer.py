@@ -12,7 +12,8 @@ along, so a checkpoint only needs ``step``/``epoch``/``batch_in_epoch`` to conti
 
 Run directory: ``config.yaml`` (the resolved config), ``metrics.jsonl`` (one JSON object per
 logged step), ``checkpoints/last.pt`` (+ ``epoch_XXXX.pt`` at epoch ends), ``eval.jsonl`` and
-``eval/epoch_XXXX.json``.
+``eval/epoch_XXXX.json``; with ``train.loggers`` also what those trackers write (`eon.train.tracking`:
+``tracking.json``, and by default ``mlflow.db``, ``csv/``, ``tensorboard/``, ``wandb/``).
 """
 
 from __future__ import annotations
@@ -82,6 +83,9 @@ class TrainConfig:
     sync_bn: bool = False  # SyncBatchNorm under DDP (CUDA only)
     num_threads: int = 0  # torch CPU threads for this process; 0 = torch's default. Several
     # training processes sharing a few cores run much faster at 1 thread each than at the default
+    loggers: tuple[str, ...] = ()  # trackers beside metrics.jsonl: csv, tensorboard, mlflow, wandb (eon.train.tracking)
+    tracking_uri: str | None = None  # MLflow's store; None: sqlite:///<run dir>/mlflow.db
+    tracking_dir: str | None = None  # where csv/, tensorboard/, wandb/ go; None: the run directory
 
     def __post_init__(self) -> None:
         def integer(name: str, minimum: int) -> None:
@@ -120,6 +124,17 @@ class TrainConfig:
         for name in ("amp", "sync_bn"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"TrainConfig.{name} must be true or false, got {getattr(self, name)!r}")
+        if not isinstance(self.loggers, (list, tuple)) or not all(isinstance(n, str) for n in self.loggers):
+            raise ValueError(f"TrainConfig.loggers must be a list of tracker names, got {self.loggers!r}")
+        self.loggers = tuple(dict.fromkeys(self.loggers))
+        if self.loggers:
+            from eon.train.tracking import check_logger_names  # imports torchrl: only when asked for
+
+            check_logger_names(self.loggers)
+        for name in ("tracking_uri", "tracking_dir"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, str) or not value.strip()):
+                raise ValueError(f"TrainConfig.{name} must be a non-empty string or null, got {value!r}")
         resolve_device(self.device)  # raises on a malformed device string
 
     @classmethod
@@ -134,6 +149,7 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         values = dataclasses.asdict(self)
         values["lr_decay_epochs"] = list(self.lr_decay_epochs)
+        values["loggers"] = list(self.loggers)
         return values
 
 
@@ -292,6 +308,9 @@ class Trainer:
         self._stop_signal: int | None = None
         self._boundary_buffers: list[torch.Tensor] | None = None  # during a step: buffers before it
         self._telemetry_failed: set[str] = set()
+        self.tracking = None  # rank 0's trackers (train.loggers) during fit
+        self._elapsed_before = 0.0  # seconds of training sessions before this one (from the checkpoint)
+        self._session_start: float | None = None
 
     # ------------------------------------------------------------------ paths
 
@@ -335,15 +354,21 @@ class Trainer:
             self._prepare_run_dir()
         self._publish("publish_config", self.resolved_config)
 
+        self._session_start = time.perf_counter()
         previous_handlers = self._install_signal_handlers()
+        outcome = "FAILED"  # how the trackers' run ends
         try:
+            if self.dist.is_main and self.config.loggers:
+                self.tracking = self._open_tracking()
             # a resumed run already at max_steps trains nothing more
             while self.epoch < self.config.epochs and (max_steps is None or self.step < max_steps):
                 if self._train_epoch(max_steps):
                     break
+            outcome = "FINISHED" if self._stop_signal is None else "KILLED"
         except OSError as err:  # disk full, quota, I/O error: one line that says what is safe
             raise OSError(err.errno, self._stopped_by(err), err.filename) from None
         except KeyboardInterrupt:
+            outcome = "KILLED"
             if self._boundary_buffers is not None:
                 # interrupted mid-step: the forward pass already moved the batch-norm statistics
                 for buffer, saved in zip(self.net.buffers(), self._boundary_buffers):
@@ -352,8 +377,14 @@ class Trainer:
             raise
         finally:
             self._restore_signal_handlers(previous_handlers)
+            self._elapsed_before, self._session_start = self.elapsed_s, None
             if sys.stderr.isatty() and self.dist.is_main:
                 print(file=sys.stderr)
+            if self.tracking is not None:
+                # the final checkpoint goes with a run that ended normally (not after a signal)
+                done = outcome == "FINISHED" and self.last_checkpoint.exists()
+                self.tracking.close(outcome, self.last_checkpoint if done else None)
+                self.tracking = None
         summary = {"step": self.step, "epoch": self.epoch, "checkpoint": str(self.last_checkpoint),
                    "stopped_by_signal": self._stop_signal}
         self._publish("update_status", step=self.step, epoch=self.epoch, checkpoint=str(self.last_checkpoint),
@@ -442,11 +473,23 @@ class Trainer:
             return
         with open(self.run_dir / "metrics.jsonl", "a") as f:
             f.write(json.dumps({"step": self.step, "epoch": self.epoch, **metrics}) + "\n")
+        if self.tracking is not None:
+            self.tracking.log_scalars(metrics, self.step)
         tty = sys.stderr.isatty()
         line = (f"epoch {self.epoch + 1}/{self.config.epochs} [{self.batch_in_epoch}/{batches_per_epoch}] "
                 f"step {self.step} loss {metrics.get('loss/total', float('nan')):.4f} "
                 f"lr {metrics['lr']:.2e} {scenes_per_s:.1f} scenes/s")
         print(("\r" + line + "\033[K") if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
+
+    def _open_tracking(self):
+        """Rank 0's trackers (`eon.train.tracking`), with the run's config logged as hparams."""
+        from eon.train.tracking import Tracking
+
+        cfg = self.config
+        tracking = Tracking.open(cfg.loggers, self.run_dir, str(self.resolved_config.get("name", self.run_dir.name)),
+                                 cfg.tracking_uri, cfg.tracking_dir, start_step=self.step)
+        tracking.log_hparams(self.resolved_config)
+        return tracking
 
     def _publish(self, method: str, *args, **kwargs) -> None:
         """Call a telemetry method; it must never break training (a failure warns once)."""
@@ -481,6 +524,8 @@ class Trainer:
             (self.run_dir / "eval" / f"epoch_{epoch:04d}.json").write_text(json.dumps(record, indent=2))
             with open(self.run_dir / "eval.jsonl", "a") as f:
                 f.write(json.dumps(record) + "\n")
+            if self.tracking is not None:
+                self.tracking.log_eval(results, self.step)
             self._publish("publish_eval", self.step, results)
         barrier(self.dist)
 
@@ -500,7 +545,14 @@ class Trainer:
             "world_size": self.dist.world_size,
             "seed": self.config.seed,
             "config": self.resolved_config,  # the experiment, so a checkpoint is self-describing
+            "elapsed_s": self.elapsed_s,
         }
+
+    @property
+    def elapsed_s(self) -> float:
+        """Wall-clock seconds this run has trained, over every session (resumes) so far."""
+        running = 0.0 if self._session_start is None else time.perf_counter() - self._session_start
+        return self._elapsed_before + running
 
     def load(self, path: str | os.PathLike) -> None:
         """Restore model, loss, optimizer, scaler and position from a checkpoint."""
@@ -533,6 +585,7 @@ class Trainer:
                           "the original run exactly", stacklevel=2)
         self.step, self.epoch, self.batch_in_epoch = state["step"], state["epoch"], state["batch_in_epoch"]
         self._saved_step = self.step
+        self._elapsed_before = float(state.get("elapsed_s", 0.0))
 
     def _stopped_by(self, err: OSError) -> str:
         """The message for a system error that stops training: what failed and what is intact."""
@@ -605,11 +658,14 @@ class Trainer:
         self._stop_signal = signum
 
 
+RUN_LOCK = ".train.lock"  # in a run directory while a training writes it
+
+
 def lock_run_dir(run_dir: Path) -> Path:
     """Take ``run_dir/.train.lock`` (holding this process's pid) so that two trainings never write
     one run directory at once; a lock whose process is gone is taken over. Returns the lock path."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    return take_pid_lock_or_refuse(run_dir / ".train.lock", f"run directory {run_dir} is in use by another "
+    return take_pid_lock_or_refuse(run_dir / RUN_LOCK, f"run directory {run_dir} is in use by another "
                                    "training (pid {pid}); wait for it to end, or use another --out")
 
 

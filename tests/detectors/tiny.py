@@ -21,6 +21,9 @@ TINY_OVERRIDES = [
     "model.pointnet2.sa_channels=[[8,16],[16,16],[16,32]]", "model.pointnet2.fp_channels=[[32],[16]]",
     "data.procedural.num_train_scenes=8", "data.procedural.num_val_scenes=2",
 ]
+# a whole tiny training: 2 epochs of 2 steps (each logged), evaluated after each epoch (on 2 val and 2 unusual rooms)
+TINY_EVALUATED_TRAINING = [*TINY_OVERRIDES, "train.epochs=2", "train.batch_size=2", "train.log_every=1",
+                           "data.procedural.num_train_scenes=4", "eval.every_epochs=1"]
 
 
 def tiny_config(detector: str = "eon_votenet", backbone: str = "kpconv", num_rotations: int = 4, **kwargs) -> VoteNetConfig:

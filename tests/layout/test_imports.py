@@ -14,7 +14,7 @@ LAYERS = [
     {"eon.stages", "eon.eval", "eon.telemetry", "eon.train"},
     {"eon.models"},
     {"eon.experiment"},
-    {"eon.pipeline", "eon.predict", "eon.verify", "eon.demo", "eon.show", "eon.cli", "eon"},
+    {"eon.pipeline", "eon.predict", "eon.verify", "eon.demo", "eon.show", "eon.runs", "eon.cli", "eon"},
 ]
 FAMILIES = ("eon.models.votenet", "eon.models.group_free", "eon.models.pointrcnn")
 
