@@ -29,11 +29,18 @@ METHOD_COLORS = {"VoteNet": (240, 150, 40), "EON-VoteNet": (70, 150, 255)}
 
 
 def eval_history(run_dir) -> list[dict]:
-    """The evaluations recorded during training in ``run_dir/eval.jsonl`` ([] when there is none)."""
+    """The evaluations recorded during training in ``run_dir/eval.jsonl`` ([] when there is none;
+    a line cut by a kill is left out, as the trainer drops it when the run resumes)."""
     path = Path(run_dir) / "eval.jsonl"
     if not path.is_file():
         return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    records = []
+    for line in path.read_text().splitlines():
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return records
 
 
 def mean_curve(run_dirs: Sequence, split: str, key: str = "mAP@0.25") -> list[tuple[int, float, int]]:

@@ -52,6 +52,9 @@ Every bad input the suite tries, and where:
 | a `.bin` to an indoor model without `--features`; `eon predict -room.ply` | "give --features F" / "write ./-room.ply" | cli/test_predict.py::test_bad_inputs_exit_2_with_one_line, here: test_a_file_name_starting_with_a_dash_gets_the_dot_slash_hint |
 | 8-bit RGB (0-255) in a custom cloud | a warning at prepare; a colour model's training refuses it as predict does | data/test_custom.py::test_8_bit_colours_are_flagged_at_prepare_and_refused_by_colour_training_as_by_predict |
 | a flood of telemetry; a 2 MB metrics message | every lost message counted; refused unread | telemetry/test_faults.py::test_a_flood_is_counted_as_dropped_and_an_oversized_payload_is_refused_unread |
+| `train.loggers=[mlfow]`; a tracker that is not installed (`train.loggers=[wandb]` without wandb) | a config error listing csv, tensorboard, mlflow, wandb; one line naming `pip install 'eon[tracking]'`, before any step | train/test_tracking.py::test_unknown_logger_names_are_a_config_error_listing_the_known_ones, test_eon_train_with_a_tracker_not_installed_is_one_line |
+| a tracker failing while training (disk full, server gone) | one warning, training goes on without it | train/test_tracking.py::test_a_failing_tracker_warns_once_and_training_goes_on |
+| `eon runs` on paths that are not run directories; `--plot x.txt`; `--plot x.png` without Xvfb | named and left out (none at all: one line); one line; one line naming `--plot x.rrd` | cli/test_runs.py::test_a_folder_of_runs_stands_for_them_and_other_paths_are_named, test_plot_refuses_other_files_and_a_picture_it_cannot_draw |
 """
 
 import errno

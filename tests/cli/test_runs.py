@@ -20,7 +20,7 @@ from telemetry.test_monitor import read_rrd
 def runs(tmp_path_factory):
     """{name: run directory}: "tiny" (trained: 2 epochs x 2 steps, evaluated after each epoch);
     "copy" (its checkpoint, evaluations 50% then 25% val and 10% then 30% unusual, train.lr changed);
-    "live" (a copy a live process holds); "new" (a config and nothing else yet)."""
+    "live" (a copy a live process holds, writing an evaluation); "new" (a config and nothing else yet)."""
     root = tmp_path_factory.mktemp("runs")
     assert main(["train", "procedural_votenet", *TINY_EVALUATED_TRAINING, "--out", str(root / "tiny")]) == 0
     copy = root / "copy"
@@ -33,6 +33,8 @@ def runs(tmp_path_factory):
         {"step": 4, "epoch": 1, "results": {"val": {"mAP@0.25": 0.25}, "unusual": {"mAP@0.25": 0.3}}}]))
     shutil.copytree(root / "tiny", root / "live")
     (root / "live" / RUN_LOCK).write_text(str(os.getpid()))
+    with open(root / "live" / "eval.jsonl", "a") as f:
+        f.write('{"step": 6, "epoch": 2, "resu')  # a line being written
     (root / "new").mkdir()
     shutil.copyfile(root / "tiny" / "config.yaml", root / "new" / "config.yaml")
     return {name: root / name for name in ("tiny", "copy", "live", "new")}
@@ -71,7 +73,8 @@ def test_the_table_has_each_runs_status_steps_time_scores_and_changed_settings(r
     assert "data.num_points=2048" in changed and "model.aggregation_channels=[16,16]" in changed
     assert "train.epochs=2" in changed and not any(s.startswith("train.lr=") for s in changed)
     assert "train.lr=0.01" in copy["changed settings"].split()
-    assert rows[str(runs["live"])]["status"] == "training"
+    live = rows[str(runs["live"])]
+    assert live["status"] == "training" and live["val final"] == tiny["val final"]  # the cut line is left out
     new = rows[str(runs["new"])]
     assert (new["status"], new["steps"], new["val final"]) == ("no checkpoint", "-", "-")
     assert notes.splitlines()[0].startswith("mAP in percent (mAP@0.25)")
