@@ -1,4 +1,5 @@
-"""Training: the trainer (checkpoints, exact resume), the authors' schedules, torchrun DDP."""
+"""Training: the trainer (checkpoints, exact resume), the authors' schedules, torchrun DDP, and
+experiment tracking through torchrl's loggers (`eon.train.tracking`, imported only when a run uses it)."""
 
 from eon.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from eon.train.distributed import EpochSampler, launch, torchrun_command

@@ -108,3 +108,16 @@ def test_plot_refuses_other_files_and_a_picture_it_cannot_draw(runs, capsys, tmp
         pytest.skip("the rerun viewer can render here (the picture is bench/learning_curve.py's)")
     code, _, err = table(capsys, runs["tiny"], "--plot", tmp_path / "curves.png")
     assert code == 2 and f"(--plot {tmp_path / 'curves.rrd'})" in err and not (tmp_path / "curves.rrd").exists()
+
+
+@pytest.mark.slow  # the rerun viewer renders under Xvfb (~30 s on 2 cores)
+def test_plot_png_is_the_viewers_picture_of_the_curves(runs, capsys, tmp_path):
+    from dashboards.screenshot import colourful_fraction, missing_renderer
+
+    reason = missing_renderer()
+    if reason:
+        pytest.skip(f"the rerun viewer cannot render here: {reason}")
+    code, _, notes = table(capsys, runs["tiny"], runs["copy"], "--plot", tmp_path / "curves.png")
+    assert code == 0 and notes.splitlines()[-1] == f"wrote {tmp_path / 'curves.png'}"
+    assert (tmp_path / "curves.rrd").is_file()  # the recording the picture is of
+    assert colourful_fraction(tmp_path / "curves.png", (0.0, 0.1, 1.0, 0.8)) > 0.002  # the curves' colours
