@@ -8,6 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from eon.geometry.group import TWO_PI, wrap_angle
+from eon.ops import tracing
 
 
 class BoxCoder(nn.Module):
@@ -64,7 +65,7 @@ class BoxCoder(nn.Module):
         return self._class_means(size_class) * (1.0 + residual)
 
     def _class_means(self, size_class: Tensor) -> Tensor:
-        if size_class.numel() and (size_class.min() < 0 or size_class.max() >= self.num_size_classes):
+        if size_class.numel() and not tracing() and (size_class.min() < 0 or size_class.max() >= self.num_size_classes):
             raise ValueError(
                 f"size_class must be in [0, {self.num_size_classes}), got values in "
                 f"[{int(size_class.min())}, {int(size_class.max())}]"

@@ -9,6 +9,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from eon.ops import tracing
+
 # Corner signs in the box frame, in units of half the size. Corners 0-3 are the bottom face
 # (z = -dz/2), counter-clockwise seen from above, starting at (+x, +y); corners 4-7 are the top
 # face in the same order, so corner i + 4 is directly above corner i.
@@ -37,7 +39,7 @@ def validate_boxes(boxes: Tensor, source: str = "boxes") -> Tensor:
     Raises ``ValueError`` naming ``source`` (e.g. a file name) and the index of the first bad box.
     """
     _check_box_shape(boxes, f"boxes from {source}")
-    if boxes.numel() == 0:
+    if boxes.numel() == 0 or tracing():  # a traced graph has no values to check
         return boxes
     bad_value = ~torch.isfinite(boxes).all(dim=-1)
     if bad_value.any():

@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 
 from eon.geometry.boxes import validate_boxes
+from eon.ops import tracing
 
 # pairs per chunk: about a kilobyte of temporaries each, so ~64 MB (small chunks are cache-friendly)
 _PAIRS_PER_CHUNK = 1 << 16
@@ -55,7 +56,8 @@ def _pairwise(a: Tensor, b: Tensor, pair_fn, use_height: bool) -> Tensor:
     """Apply ``pair_fn(a [K,7], b [K,7]) -> [K]`` to all pairs that can intersect; others get 0.
 
     Pairs whose bird's-eye bounding circles (or, with ``use_height``, height intervals) are
-    disjoint are skipped (most pairs in a real scene); the work is chunked over the rows of ``a``.
+    disjoint are skipped (most pairs in a real scene; while `tracing`, computed and set to 0);
+    the work is chunked over the rows of ``a``.
     """
     validate_boxes(a, source="IoU input a")
     validate_boxes(b, source="IoU input b")
@@ -70,7 +72,10 @@ def _pairwise(a: Tensor, b: Tensor, pair_fn, use_height: bool) -> Tensor:
         a_chunk = a[..., start : start + rows, None, :]  # [...,n,1,7]
         mask = _may_intersect(a_chunk, b_all, use_height)  # [...,n,M]
         a_pairs, b_pairs = torch.broadcast_tensors(a_chunk, b_all)  # [...,n,M,7] views, no copy
-        out[..., start : start + rows, :][mask] = pair_fn(a_pairs[mask], b_pairs[mask])
+        if tracing():  # fixed shapes: every pair, the same values where they may intersect
+            out[..., start : start + rows, :] = torch.where(mask, pair_fn(a_pairs, b_pairs), 0.0)
+        else:
+            out[..., start : start + rows, :][mask] = pair_fn(a_pairs[mask], b_pairs[mask])
     return out
 
 

@@ -7,6 +7,7 @@ import torch
 from torch import Tensor
 
 from eon.geometry.iou import box_iou_3d, box_iou_bev
+from eon.ops import scan_steps, tracing
 
 
 def nms_3d(boxes: Tensor, scores: Tensor, iou_threshold: float, bev: bool = False,
@@ -24,6 +25,34 @@ def batched_nms_3d(boxes: Tensor, scores: Tensor, labels: Tensor, iou_threshold:
                    max_kept: int | None = None) -> Tensor:
     """Class-aware ``nms_3d``: boxes [N,7] with different ``labels`` [N] never suppress each other."""
     return _greedy_nms(boxes, scores, labels, iou_threshold, bev, max_kept)
+
+
+def nms_keep_mask(boxes: Tensor, scores: Tensor, labels: Tensor | None, iou_threshold: float,
+                  bev: bool = False) -> Tensor:
+    """bool [N]: True for the boxes [N,7] that `batched_nms_3d` keeps (``labels`` None: `nms_3d`).
+
+    Eagerly the greedy pass below; while `tracing` the same rule in fixed shapes (the [N,N] IoU
+    matrix, then one scan step per box in score order), which torch.export can hold.
+    """
+    if not tracing():
+        keep = torch.zeros(len(boxes), dtype=torch.bool, device=boxes.device)
+        keep[_greedy_nms(boxes, scores, labels, iou_threshold, bev, None)] = True
+        return keep
+    order = torch.argsort(scores, descending=True, stable=True)
+    ranked = boxes[order]
+    suppress = (box_iou_bev if bev else box_iou_3d)(ranked, ranked) > iou_threshold  # [N,N]
+    if labels is not None:
+        suppress &= labels[order][:, None] == labels[order][None, :]
+    suppress &= torch.ones_like(suppress).triu(diagonal=1)  # a box suppresses lower-scored ones only
+
+    def visit(alive, row):  # row i in score order: kept when still alive, then suppresses its overlaps
+        overlaps, me = row
+        kept = (alive & me).any()
+        return alive & ~(overlaps & kept), kept
+
+    eye = torch.eye(len(boxes), dtype=torch.bool, device=boxes.device)
+    _, kept = scan_steps(visit, torch.ones(len(boxes), dtype=torch.bool, device=boxes.device), (suppress, eye))
+    return torch.zeros_like(kept).scatter(0, order, kept)
 
 
 _BLOCK = 256  # rows of the IoU matrix computed at a time

@@ -26,7 +26,7 @@ from eon.nn.mlp import batch_norm_channels
 from eon.nn.pointnet2 import (
     EquivariantFeaturePropagation, EquivariantSetAbstraction, MultiScaleSetAbstraction, sample_and_group,
 )
-from eon.ops import ball_query, gather, gather_by_branch, three_interpolate
+from eon.ops import all_finite, ball_query, gather, gather_by_branch, three_interpolate
 
 
 class Level(NamedTuple):
@@ -136,7 +136,7 @@ class _PointBackbone(nn.Module):
             raise ValueError(f"{name}: empty point cloud")
         if xyz.shape[1] < self.sa_layers[0].npoint:
             raise ValueError(f"{name}: {xyz.shape[1]} points, fewer than the {self.sa_layers[0].npoint} sampled by SA1")
-        if not torch.isfinite(xyz).all():
+        if not all_finite(xyz):
             raise ValueError(f"{name}: xyz contains NaN or inf")
         channels = 0 if features is None else features.shape[-1]
         if channels != self.in_channels:
@@ -144,7 +144,7 @@ class _PointBackbone(nn.Module):
         if features is not None:
             if features.dim() != 3 or features.shape[:2] != xyz.shape[:2]:
                 raise ValueError(f"{name}: features {list(features.shape)} do not match xyz {list(xyz.shape)}")
-            if not torch.isfinite(features).all():
+            if not all_finite(features):
                 raise ValueError(f"{name}: features contain NaN or inf")
 
     def encode(self, xyz: Tensor, features: Tensor | None = None) -> list[Level]:

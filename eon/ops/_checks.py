@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from .tracing import tracing
+
 BACKENDS = ("auto", "torch", "fast")
 
 
@@ -18,8 +20,13 @@ def check_cloud(x: Tensor, name: str, allow_empty: bool = False) -> None:
         raise ValueError(f"{name} must be a floating tensor, got {x.dtype}")
     if x.shape[1] == 0 and not allow_empty:
         raise ValueError(f"{name} is an empty point cloud (P == 0)")
-    if x.numel() and not bool(torch.isfinite(x).all()):
+    if not all_finite(x):
         raise ValueError(f"{name} contains NaN or inf coordinates")
+
+
+def all_finite(x: Tensor) -> bool:
+    """Whether every value of ``x`` is finite; True while `tracing` (the values are not known)."""
+    return tracing() or not x.numel() or bool(torch.isfinite(x).all())
 
 
 def check_pair(xyz: Tensor, other: Tensor, other_name: str) -> None:
@@ -31,9 +38,12 @@ def check_pair(xyz: Tensor, other: Tensor, other_name: str) -> None:
 
 
 def use_fast_path(backend: str, xyz: Tensor) -> bool:
-    """True for the numpy/scipy path: "fast", or "auto" on a float32 CPU tensor."""
+    """True for the numpy/scipy path: "fast", or "auto" on a float32 CPU tensor outside
+    `tracing` (torch.export / torch.compile see no numpy: "auto" takes the torch path there)."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}, expected one of {BACKENDS}")
+    if backend == "auto" and tracing():
+        return False
     cpu_f32 = xyz.device.type == "cpu" and xyz.dtype == torch.float32
     if backend == "fast" and not cpu_f32:
         raise ValueError(f"backend='fast' needs float32 CPU tensors, got {xyz.dtype} on {xyz.device}")

@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from .tracing import tracing
+
 
 def gather(x: Tensor, idx: Tensor) -> Tensor:
     """Batched gather along the point axis: x [B,P,*F], idx long [B,*I] -> [B,*I,*F].
@@ -17,7 +19,7 @@ def gather(x: Tensor, idx: Tensor) -> Tensor:
     if idx.dtype != torch.long or idx.dim() < 1 or idx.shape[0] != x.shape[0]:
         raise ValueError(f"gather: idx must be a long tensor [B,*I] with B={x.shape[0]}, "
                          f"got {idx.dtype} {tuple(idx.shape)}")
-    if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= x.shape[1]):
+    if idx.numel() and not tracing() and (int(idx.min()) < 0 or int(idx.max()) >= x.shape[1]):
         raise ValueError(f"gather: indices must lie in [0, {x.shape[1]}), got range "
                          f"[{int(idx.min())}, {int(idx.max())}]")
     batch, num = x.shape[:2]
@@ -39,7 +41,7 @@ def gather_by_branch(x: Tensor, idx: Tensor) -> Tensor:
     batch, num, channels, branches = x.shape
     rows = x.transpose(-1, -2).reshape(batch, num * branches, channels)  # row p*G + g = x[b, p, :, g]
     branch = torch.arange(branches, device=idx.device).view(branches, 1)
-    if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= num):
+    if idx.numel() and not tracing() and (int(idx.min()) < 0 or int(idx.max()) >= num):
         raise ValueError(f"gather_by_branch: indices must lie in [0, {num}), got range "
                          f"[{int(idx.min())}, {int(idx.max())}]")
     return gather(rows, idx.unsqueeze(-2) * branches + branch)

@@ -7,6 +7,7 @@ import torch
 from torch import Tensor
 
 from ._checks import check_cloud, use_fast_path
+from .tracing import scan_steps
 
 
 def farthest_point_sample(xyz: Tensor, n: int, backend: str = "auto") -> Tensor:
@@ -34,12 +35,17 @@ def farthest_point_sample(xyz: Tensor, n: int, backend: str = "auto") -> Tensor:
 def _fps_torch(xyz: Tensor, n: int) -> Tensor:
     batch, num, _ = xyz.shape
     x, y, z = (xyz[..., i].contiguous() for i in range(3))  # [B,P] planes: faster than strided
-    out = torch.zeros(batch, n, dtype=torch.long, device=xyz.device)
-    min_d2 = torch.full((batch, num), float("inf"), dtype=xyz.dtype, device=xyz.device)
-    last = out[:, :1]
-    for i in range(1, n):
+    first = torch.zeros(batch, 1, dtype=torch.long, device=xyz.device)
+    if n == 1:
+        return first
+
+    def pick(carry, _):
+        min_d2, last = carry
         dx, dy, dz = x - x.gather(1, last), y - y.gather(1, last), z - z.gather(1, last)
         min_d2 = torch.minimum(min_d2, dx * dx + dy * dy + dz * dz)  # the sq_dist formula
         last = min_d2.argmax(dim=1, keepdim=True)  # first maximum: ties to the lowest index
-        out[:, i] = last[:, 0]
-    return out
+        return (min_d2, last), last[:, 0].clone()
+
+    min_d2 = torch.full((batch, num), float("inf"), dtype=xyz.dtype, device=xyz.device)
+    _, picks = scan_steps(pick, (min_d2, first), torch.empty(n - 1, 0, device=xyz.device))  # [n-1,B]
+    return torch.cat([first, picks.transpose(0, 1)], dim=1)

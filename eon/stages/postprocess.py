@@ -15,7 +15,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from eon.geometry.nms import batched_nms_3d
+from eon.geometry.nms import nms_keep_mask
 
 
 class PostProcess(TensorDictModuleBase):
@@ -56,27 +56,31 @@ class PostProcess(TensorDictModuleBase):
         out_scores = boxes_all.new_zeros(batch, width)
         out_labels = torch.zeros(batch, width, dtype=torch.long, device=boxes_all.device)
         out_mask = torch.zeros(batch, width, dtype=torch.bool, device=boxes_all.device)
-        for b in range(batch):
+        for b in range(batch):  # fixed shapes (torch.export holds them): the dropped rows sort last
             labels = probs_all[b].argmax(dim=-1)
-            keep = batched_nms_3d(boxes_all[b], objectness_all[b], labels, self.nms_iou)
-            keep = keep[objectness_all[b, keep] > self.conf_threshold]
-            boxes = boxes_all[b, keep]
+            # proposals by descending objectness, the order in which NMS keeps them
+            keep = nms_keep_mask(boxes_all[b], objectness_all[b], labels, self.nms_iou)
+            keep &= objectness_all[b] > self.conf_threshold
+            ranked = torch.argsort(objectness_all[b], descending=True, stable=True)
+            keep, boxes = keep[ranked], boxes_all[b, ranked]
             if self.per_class_proposals:
-                scores = (objectness_all[b, keep, None] * probs_all[b, keep]).reshape(-1)  # [n*C]
-                boxes = boxes.unsqueeze(1).expand(-1, num_classes, 7).clone()  # [n,C,7]
+                scores = (objectness_all[b, ranked, None] * probs_all[b, ranked]).reshape(-1)  # [R*C]
+                boxes = boxes.unsqueeze(1).expand(-1, num_classes, 7).clone()  # [R,C,7]
                 if self.per_class_sizes:
-                    boxes[..., 3:6] = sizes_all[b, keep]
+                    boxes[..., 3:6] = sizes_all[b, ranked]
                 boxes = boxes.reshape(-1, 7)
-                labels = torch.arange(num_classes, device=boxes.device).repeat(len(keep))
+                labels = torch.arange(num_classes, device=boxes.device).repeat(num_regions)
+                keep = keep.repeat_interleave(num_classes)
             else:
-                scores = objectness_all[b, keep]
-                labels = labels[keep]
-            order = torch.argsort(scores, descending=True, stable=True)
-            n = len(order)
-            out_boxes[b, :n] = boxes[order]
-            out_scores[b, :n] = scores[order]
-            out_labels[b, :n] = labels[order]
-            out_mask[b, :n] = True
+                scores = objectness_all[b, ranked]
+                labels = labels[ranked]
+            # scores >= 0, so the kept rows come first, in the order of sorting them alone
+            order = torch.argsort(torch.where(keep, scores, -1.0), descending=True, stable=True)
+            kept = keep[order]
+            out_boxes[b] = torch.where(kept[:, None], boxes[order], 0.0)
+            out_scores[b] = torch.where(kept, scores[order], 0.0)
+            out_labels[b] = torch.where(kept, labels[order], 0)
+            out_mask[b] = kept
         td.set(("detection", "boxes"), out_boxes)
         td.set(("detection", "scores"), out_scores)
         td.set(("detection", "labels"), out_labels)
