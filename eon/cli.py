@@ -54,7 +54,7 @@ def iou_threshold(text: str) -> float:
 # Output flags of each command: files it writes, and folders it writes into. They are checked
 # before any work starts, so a bad path is one line at once, not a traceback after an hour.
 # (`eon predict` on a folder writes one file per scene: its file flags name folders then.)
-OUTPUT_FILES = {"eval": ("out",), "predict": ("out", "rrd", "ply"), "show": ("out",)}
+OUTPUT_FILES = {"eval": ("out",), "predict": ("out", "rrd", "ply"), "show": ("out",), "export": ("out",)}
 OUTPUT_DIRS = {"train": ("out",), "launch": ("out",), "demo": ("out",), "prepare": ("out",),
                "predict": ("label_2", "labels"), "example-data": ("out",)}
 
@@ -88,7 +88,7 @@ def check_output_paths(args) -> None:
 INPUT_PATHS = {"eval": ("config", "checkpoint", "predictions", "labels", "classes"),
                "predict": ("input", "checkpoint", "config", "calib"),
                "prepare": ("scans", "scan2cad", "splits", "points", "labels", "classes"),
-               "show": ("dataset",), "train": ("config",), "launch": ("config",)}
+               "show": ("dataset",), "train": ("config",), "launch": ("config",), "export": ("config", "checkpoint")}
 
 
 def refuse_outputs_over_inputs(args) -> None:
@@ -240,6 +240,16 @@ def cmd_predict(args) -> int:
     predict_file(args.checkpoint, args.input, out=args.out, config=args.config, rrd=args.rrd, ply=args.ply,
                  overrides=args.overrides, score_threshold=args.score_threshold, num_features=args.features,
                  calib=args.calib, label_2=args.label_2, labels=args.labels)
+    return 0
+
+
+def cmd_export(args) -> int:
+    from eon.export import export_file
+
+    check = export_file(args.config, args.checkpoint, args.out, args.overrides, args.rotations)
+    runner = Path(__file__).resolve().parent / "export_runner.py"
+    print(f"wrote {args.out}\n{check.format()}\nrun it with torch alone (copy the runner beside it): "
+          f"python {runner} {args.out} CLOUD.ply [--labels DIR]")
     return 0
 
 
@@ -397,6 +407,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "or score it with `eon eval --predictions`")
     p.add_argument("overrides", nargs="*", help="key=value config overrides")
     p.set_defaults(func=cmd_predict)
+
+    p = sub.add_parser("export", help="write a trained detector as a torch.export program (.pt2) that runs with "
+                       "torch alone (eon/export_runner.py)")
+    config_args(p, "required")
+    p.add_argument("--out", required=True, help="the .pt2 file to write")
+    p.add_argument("--rotations", type=positive_int, default=None,
+                   help="order N of the rotation group to check the program on (default: the model's, else 4)")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("demo", help="train EON-VoteNet and VoteNet on procedural scenes and compare")
     p.add_argument("--out", default="runs/demo")

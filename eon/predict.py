@@ -34,15 +34,7 @@ import torch
 
 from eon.config import apply_overrides
 from eon.data.collate import collate_scenes
-from eon.data.readers.custom import (
-    PREDICTIONS_HEADER,
-    boxes_from_scene,
-    points_from_scene,
-    points_to_scene,
-    scale_problem,
-    write_labels,
-    written_unchanged,
-)
+from eon.data.readers.custom import boxes_from_scene, points_from_scene, points_to_scene, scale_problem
 from eon.data.readers.kitti import fov_mask, read_calib
 from eon.data.io.pointcloud import read_point_cloud, write_box_wireframes_ply
 from eon.data.schema import make_scene
@@ -56,6 +48,7 @@ from eon.experiment import (
 )
 from eon.pipeline import kitti_detection_frame, load_detector
 from eon.eval.kitti import write_label_2
+from eon.export_runner import model_features, predictions_header, refuse_overwriting_labels, write_labels
 from eon.train.checkpoint import CheckpointError, load_checkpoint
 
 FRAME = "scene (z up)"
@@ -73,17 +66,7 @@ def predict(detector, config: ExperimentConfig, points, features=None, score_thr
     The resampling is seeded by ``seed`` (default ``config.train.seed``), so the same input gives
     the same detections; it runs under ``torch.random.fork_rng``, leaving the global RNG as it was.
     """
-    if config.data.dataset in OUTDOOR_DATASETS:
-        if features is None or np.shape(features)[-1] < 1:
-            raise ValueError(f"{source}: the model takes a per-point intensity but the cloud has no feature column "
-                             "(a KITTI .bin needs --features 1)")
-        features = torch.as_tensor(features, dtype=torch.float32)[:, :1]
-    elif config.data.use_color:
-        if features is None or np.shape(features)[-1] < 3:
-            raise ValueError(f"{source}: the model uses colour (data.use_color) but the cloud has no RGB")
-        features = torch.as_tensor(features, dtype=torch.float32)[:, :3]
-        if features.numel() and (features.min() < 0 or features.max() > 1):
-            raise ValueError(f"{source}: RGB features must be in [0, 1] (first 3 feature columns)")
+    features = model_features(feature_kind(config), features, len(points), source)
     scene = make_scene(points, features, source=source)
     transform = scene_transform(config.data, train=False)
     with torch.random.fork_rng(devices=[]):
@@ -103,6 +86,14 @@ def predict(detector, config: ExperimentConfig, points, features=None, score_thr
         "scores": det["scores"][keep][order],
         "labels": det["labels"][keep][order],
     }
+
+
+def feature_kind(config: ExperimentConfig) -> str:
+    """The features the experiment's model takes after x y z (a key of `FEATURE_COLUMNS`):
+    "intensity" outdoors, "rgb" for a colour model, else "none" (its height feature is computed)."""
+    if config.data.dataset in OUTDOOR_DATASETS:
+        return "intensity"
+    return "rgb" if config.data.use_color else "none"
 
 
 def resolve_config(checkpoint_state: dict, checkpoint, config=None, overrides=()) -> ExperimentConfig:
@@ -172,7 +163,7 @@ def predict_folder(checkpoint, folder, out=None, config=None, rrd=None, ply=None
                          "(or --out, --ply, --rrd folders)")
     if labels is not None:  # before any work: ground truth in the way stops the run at once
         for scene in clouds:
-            _refuse_overwriting_labels(Path(labels) / f"{scene}.txt")
+            refuse_overwriting_labels(Path(labels) / f"{scene}.txt")
     experiment, detector = load_predictor(checkpoint, config, overrides, None, label_2)
     done, failed = {}, {}
     for i, (scene, path) in enumerate(clouds.items()):
@@ -206,7 +197,7 @@ def _predict_one(experiment, detector, input, out, rrd, ply, labels, score_thres
     custom = experiment.data.custom if experiment.data.dataset == "custom" else None
     label_file = Path(labels) / f"{Path(input).stem}.txt" if labels is not None else None
     if label_file is not None:
-        _refuse_overwriting_labels(label_file)
+        refuse_overwriting_labels(label_file)
     if num_features is None and Path(input).suffix.lower() == ".bin" and not (outdoor or custom or experiment.data.use_color):
         raise ValueError(f"{input}: a .bin file does not say how many float32 values follow x y z in each point; "
                          "give --features F (0 for x y z only; ScanNet-style x y z r g b: 3)")
@@ -242,8 +233,7 @@ def _predict_one(experiment, detector, input, out, rrd, ply, labels, score_thres
         result["label_2"] = str(write_detections_label_2(Path(label_2) / f"{Path(input).stem}.txt", detections,
                                                          names, kitti_calib))
     if label_file is not None:
-        header = (f"{PREDICTIONS_HEADER[2:]} CLASS CX CY CZ DX DY DZ YAW SCORE; frame: {frame}; "
-                  f"input {input}; checkpoint {checkpoint}")
+        header = predictions_header(frame, input, f"checkpoint {checkpoint}")
         result["labels"] = str(write_labels(label_file, in_file_frame["boxes"], detections["labels"], names,
                                             detections["scores"], header=header, checksum=True))
     text = json.dumps(result, indent=2)
@@ -258,20 +248,6 @@ def _predict_one(experiment, detector, input, out, rrd, ply, labels, score_thres
     if rrd is not None:
         write_recording(rrd, points, features, detections, names)
     return result
-
-
-def _refuse_overwriting_labels(path: Path) -> None:
-    """ValueError when ``path`` exists and was not written by `eon predict` (ground truth, say)."""
-    if path.exists():
-        with open(path, encoding="utf-8", errors="replace") as f:
-            first = f.readline()
-        if not first.startswith(PREDICTIONS_HEADER):
-            raise ValueError(f"{path} exists and was not written by eon predict (labels?): refusing to overwrite "
-                             "it; give --labels another folder")
-        if not written_unchanged(path):
-            raise ValueError(f"{path} was edited since eon predict wrote it (its lines no longer match the hash in "
-                             "its header): refusing to overwrite the edits; give --labels another folder, or "
-                             "delete the file to predict it again")
 
 
 def _calib_beside(input) -> Path:

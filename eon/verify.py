@@ -94,22 +94,30 @@ def scene_equivariance(detector, batch: TensorDict, num_rotations: int, toleranc
     detector.eval()
     base = detector(batch.clone())
     report = EquivarianceReport(num_rotations, batch.batch_size[0], tolerance=tolerance)
-    feature_scale = base["seed", "features_eqv"].abs().max().clamp_min(1e-12)
     for k in range(1, num_rotations):
-        out = detector(rotate_batch(batch, k, num_rotations))
-        expected_features = torch.roll(base["seed", "features_eqv"], k, dims=-1)
-        report.seed_feature = max(report.seed_feature, float((out["seed", "features_eqv"] - expected_features).abs().max() / feature_scale))
-        report.seed_index_mismatch = max(
-            report.seed_index_mismatch, float((out["seed", "index"] != base["seed", "index"]).float().mean())
-        )
-        expected = rotate_boxes_by_element(base["proposal", "boxes"], k, num_rotations)
-        boxes = out["proposal", "boxes"]
-        report.center = max(report.center, float((boxes[..., :3] - expected[..., :3]).abs().max()))
-        report.size = max(report.size, float((boxes[..., 3:6] - expected[..., 3:6]).abs().max()))
-        report.yaw = max(report.yaw, float(_yaw_error(boxes[..., 6], expected[..., 6]).max()))
-        report.objectness = max(report.objectness, float((out["proposal", "objectness"] - base["proposal", "objectness"]).abs().max()))
-        report.class_probs = max(report.class_probs, float((out["proposal", "class_probs"] - base["proposal", "class_probs"]).abs().max()))
+        add_rotation(report, base, detector(rotate_batch(batch, k, num_rotations)), k)
     return report
+
+
+def add_rotation(report: EquivarianceReport, base, out, k: int) -> None:
+    """Fold into ``report`` how far ``out``, the outputs on the scene rotated by g_k, is from
+    ``base``, the outputs on the scene, moved by g_k: (seed, features_eqv) [...,C,G] rolled by k,
+    (seed, index) equal, (proposal, boxes) [...,7] rotated, (proposal, objectness / class_probs)
+    equal. ``base`` and ``out`` are TensorDicts or dicts with those (tuple) keys."""
+    n = report.num_rotations
+    feature_scale = base["seed", "features_eqv"].abs().max().clamp_min(1e-12)
+    expected_features = torch.roll(base["seed", "features_eqv"], k, dims=-1)
+    report.seed_feature = max(report.seed_feature, float((out["seed", "features_eqv"] - expected_features).abs().max() / feature_scale))
+    report.seed_index_mismatch = max(
+        report.seed_index_mismatch, float((out["seed", "index"] != base["seed", "index"]).float().mean())
+    )
+    expected = rotate_boxes_by_element(base["proposal", "boxes"], k, n)
+    boxes = out["proposal", "boxes"]
+    report.center = max(report.center, float((boxes[..., :3] - expected[..., :3]).abs().max()))
+    report.size = max(report.size, float((boxes[..., 3:6] - expected[..., 3:6]).abs().max()))
+    report.yaw = max(report.yaw, float(_yaw_error(boxes[..., 6], expected[..., 6]).max()))
+    report.objectness = max(report.objectness, float((out["proposal", "objectness"] - base["proposal", "objectness"]).abs().max()))
+    report.class_probs = max(report.class_probs, float((out["proposal", "class_probs"] - base["proposal", "class_probs"]).abs().max()))
 
 
 def turn_objects(scene: TensorDict, angle: float) -> TensorDict:

@@ -19,6 +19,7 @@ import torch
 from tensordict import TensorDict
 from torch import Tensor
 
+from eon.export_runner import resample_index
 from eon.geometry.group import rotate_points_yaw, wrap_angle
 
 PER_POINT_KEYS = ("points", "point_features", "instance")
@@ -76,17 +77,12 @@ class ResamplePoints:
         total = td["points"].shape[0]
         if total == 0:
             raise ValueError(f"ResamplePoints: {_source(td)} has an empty point cloud")
-        if total >= self.num_points:
-            index = torch.randperm(total, generator=self.generator)[: self.num_points]
-        elif self.allow_upsample:
-            extra = torch.randint(total, (self.num_points - total,), generator=self.generator)
-            index = torch.cat([torch.arange(total), extra])
-            index = index[torch.randperm(self.num_points, generator=self.generator)]
-        else:
+        if total < self.num_points and not self.allow_upsample:
             raise ValueError(
                 f"ResamplePoints: {_source(td)} has {total} points, fewer than the {self.num_points} "
                 "requested (pass allow_upsample=True to repeat points)"
             )
+        index = resample_index(total, self.num_points, self.generator)  # what `eon export`'s runner draws
         out = td.clone(recurse=False)
         for key in PER_POINT_KEYS:
             out[key] = td[key][index]

@@ -8,13 +8,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 # lower layers first; a module may import its own layer and the layers before it
 LAYERS = [
-    {"eon.geometry", "eon.ops", "eon.config", "eon.locks"},
+    {"eon.geometry", "eon.ops", "eon.config", "eon.locks", "eon.export_runner"},
     {"eon.nn"},
     {"eon.data"},
     {"eon.stages", "eon.eval", "eon.telemetry", "eon.train"},
     {"eon.models"},
     {"eon.experiment"},
-    {"eon.pipeline", "eon.predict", "eon.verify", "eon.demo", "eon.show", "eon.runs", "eon.cli", "eon"},
+    {"eon.pipeline", "eon.predict", "eon.verify", "eon.demo", "eon.show", "eon.export", "eon.runs", "eon.cli", "eon"},
 ]
 FAMILIES = ("eon.models.votenet", "eon.models.group_free", "eon.models.pointrcnn")
 

@@ -50,6 +50,7 @@ from eon.data.readers.prepare import _readable_cache, progress_line, write_cache
 from eon.data.readers.scan2cad import prepared_scenes, read_cache
 from eon.data.readers.scannet import instance_from_boxes
 from eon.data.schema import make_scene
+from eon.export_runner import CHECKSUM_MARK, PREDICTIONS_HEADER, write_labels, written_unchanged  # noqa: F401
 from eon.locks import release_pid_lock, take_pid_lock_or_refuse
 
 SYMMETRY_WORDS = {"none": SYMMETRY_NONE, "2-fold": SYMMETRY_TWO_FOLD, "4-fold": SYMMETRY_FOUR_FOLD,
@@ -60,7 +61,6 @@ COLUMNS = ("class", "cx", "cy", "cz", "dx", "dy", "dz", "yaw", "score")
 CACHE_KEYS = ("points", "features", "instance", "boxes", "labels", "symmetry", "fingerprint")
 INFO_FILE = "dataset.json"
 PREPARE_LOCK = ".prepare.lock"  # held in --out while `prepare_custom` writes it
-PREDICTIONS_HEADER = "# eon predict:"  # first line of every label file `eon predict` writes
 
 
 # ---------------------------------------------------------------------------------------------
@@ -170,41 +170,6 @@ def _label_problem(tokens: list[str], classes, need_scores: bool) -> str | None:
     if min(values[3:6]) <= 0:
         return f"degenerate box: size {values[3]:g} x {values[4]:g} x {values[5]:g} (DX, DY and DZ must be > 0)"
     return None
-
-
-def write_labels(path, boxes, labels, classes, scores=None, header: str | None = None, checksum: bool = False
-                 ) -> Path:
-    """Write boxes [K,7] (the file's frame) with class indices ``labels`` [K] (and ``scores`` [K])
-    as a label file; ``header`` (without ``#``) is written first as a comment, ending with the
-    box lines' hash (`CHECKSUM_MARK`) when ``checksum``, so `written_unchanged` can tell later
-    whether anyone edited them."""
-    path = Path(path)
-    boxes = np.asarray(boxes, np.float64).reshape(-1, 7)
-    labels = np.asarray(labels, np.int64).reshape(-1)
-    lines = []
-    for k, (box, label) in enumerate(zip(boxes.tolist(), labels.tolist())):
-        line = " ".join([classes[label], *(f"{v:.6f}" for v in box)])
-        lines.append(line if scores is None else f"{line} {float(scores[k]):.9g}")  # 9 digits: float32 exactly
-    body = "".join(f"{line}\n" for line in lines)
-    if checksum:
-        header = f"{header or ''}{CHECKSUM_MARK}{hashlib.sha1(body.encode()).hexdigest()}"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text((f"# {header}\n" if header else "") + body)
-    return path
-
-
-CHECKSUM_MARK = "; content sha1 "  # ends the header line of a label file written with checksum=True
-
-
-def written_unchanged(path) -> bool:
-    """Whether the label file ``path`` still holds exactly what `write_labels(..., checksum=True)`
-    wrote: its header's hash matches the lines below it (False for any edit, or no hash)."""
-    data = Path(path).read_bytes()
-    first, _, body = data.partition(b"\n")
-    mark = CHECKSUM_MARK.encode()
-    if mark not in first:
-        return False
-    return first.rsplit(mark, 1)[1].strip().decode("ascii", "replace") == hashlib.sha1(body).hexdigest()
 
 
 # ---------------------------------------------------------------------------------------------
