@@ -137,6 +137,9 @@ class DataConfig:
     dataset: str = "procedural"  # a key of eon.data.datasets.DATASETS
     root: str | None = None
     num_points: int = 40000
+    # None: a uniform draw of num_points; f in [0, 1]: at most f * num_points of the points near the
+    # ground, the rest from the others (eon.data.transforms.ResamplePoints; for LiDAR scans)
+    ground_share: float | None = None
     max_objects: int = 64
     use_color: bool = False
     procedural: ProceduralDataConfig = field(default_factory=ProceduralDataConfig)
@@ -151,6 +154,8 @@ class DataConfig:
         if self.num_points > MAX_POINTS or self.max_objects > MAX_OBJECTS:
             raise ValueError(f"num_points must be <= {MAX_POINTS:,} and max_objects <= {MAX_OBJECTS:,} (got "
                              f"{self.num_points:,}, {self.max_objects:,}): a detector's input is a sample of the scene")
+        if self.ground_share is not None and (isinstance(self.ground_share, bool) or not 0 <= self.ground_share <= 1):
+            raise ValueError(f"ground_share must be a fraction in [0, 1] or null, got {self.ground_share!r}")
         kind = dataset_kind(self.dataset)
         if kind.needs_root and not self.root:
             raise ValueError(f"dataset {self.dataset!r} needs data.root (the dataset folder or file)")
@@ -336,7 +341,7 @@ def scene_transform(data: DataConfig, train: bool):
     """
     from eon.data import transforms as T
 
-    steps = [T.ResamplePoints(data.num_points)]
+    steps = [T.ResamplePoints(data.num_points, ground_share=data.ground_share)]
     if DATASETS[data.dataset].outdoor:  # keep the intensity feature, no height feature
         if train and data.augment.flip:  # lidar x is forward: mirror left/right (y -> -y)
             steps.append(T.RandomFlip(axis="y"))

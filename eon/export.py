@@ -68,6 +68,9 @@ class DetectorProgram(nn.Module):
         steps = scene_transform(config.data, train=False).transforms
         if not isinstance(steps[0], ResamplePoints):
             raise ValueError(f"{config.name}: the evaluation transform does not start by resampling")
+        if config.data.ground_share is not None:  # the runner draws uniformly (resample_index)
+            raise ValueError(f"{config.name}: data.ground_share is set; the export runner resamples uniformly, "
+                             "so its boxes would not be eon predict's (export a config without it)")
         self.detector, self.steps = detector.eval(), steps[1:]  # the resampling is the runner's
 
     def forward(self, points: torch.Tensor, features: torch.Tensor) -> dict[str, torch.Tensor]:

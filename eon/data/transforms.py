@@ -65,12 +65,21 @@ class Compose:
 
 class ResamplePoints:
     """Random subset of ``num_points`` points without replacement. A scene with fewer points keeps
-    all of them plus random repeats (``allow_upsample=True``) or raises ValueError."""
+    all of them plus random repeats (``allow_upsample=True``) or raises ValueError.
 
-    def __init__(self, num_points: int, allow_upsample: bool = True, seed: int | None = None):
+    ground_share: None draws uniformly; a fraction f draws at most ``f * num_points`` of the points
+    near the ground (`ground_points`) and the rest from the others (topped up with ground points
+    when there are too few): a LiDAR scan is mostly road, and a uniform draw of a few thousand of
+    its points leaves a pedestrian a handful.
+    """
+
+    def __init__(self, num_points: int, allow_upsample: bool = True, seed: int | None = None,
+                 ground_share: float | None = None):
         if num_points < 1:
             raise ValueError(f"ResamplePoints: num_points must be >= 1, got {num_points}")
-        self.num_points, self.allow_upsample = int(num_points), allow_upsample
+        if ground_share is not None and not 0.0 <= ground_share <= 1.0:
+            raise ValueError(f"ResamplePoints: ground_share must be in [0, 1] or None, got {ground_share}")
+        self.num_points, self.allow_upsample, self.ground_share = int(num_points), allow_upsample, ground_share
         self.generator = _generator(seed)
 
     def __call__(self, td: TensorDict) -> TensorDict:
@@ -82,11 +91,35 @@ class ResamplePoints:
                 f"ResamplePoints: {_source(td)} has {total} points, fewer than the {self.num_points} "
                 "requested (pass allow_upsample=True to repeat points)"
             )
-        index = resample_index(total, self.num_points, self.generator)  # what `eon export`'s runner draws
+        if self.ground_share is None or total <= self.num_points:
+            index = resample_index(total, self.num_points, self.generator)  # what `eon export`'s runner draws
+        else:
+            index = self._ground_aware_index(td["points"])
         out = td.clone(recurse=False)
         for key in PER_POINT_KEYS:
             out[key] = td[key][index]
         return out
+
+    def _ground_aware_index(self, points: Tensor) -> Tensor:
+        ground = ground_points(points)
+        on, off = torch.nonzero(ground).flatten(), torch.nonzero(~ground).flatten()
+        num_off = min(len(off), self.num_points - min(len(on), int(self.ground_share * self.num_points)))
+        pick_off = off[torch.randperm(len(off), generator=self.generator)[:num_off]]
+        pick_on = on[torch.randperm(len(on), generator=self.generator)[: self.num_points - num_off]]
+        index = torch.cat([pick_off, pick_on])
+        return index[torch.randperm(len(index), generator=self.generator)]
+
+
+def ground_points(points: Tensor, cell: float = 2.0, height: float = 0.2) -> Tensor:
+    """bool [P]: the points [P,3] within ``height`` m above the lowest point of their ``cell`` x
+    ``cell`` m bird's-eye cell (a grid through the origin): the ground of a LiDAR scan, found
+    without labels (a cell with no ground seen has its lowest object points counted instead). A
+    quarter turn about +z maps the grid onto itself, so the split turns with the scene."""
+    ij = torch.floor(points[:, :2] / cell).long()
+    _, cell_of = torch.unique(ij, dim=0, return_inverse=True)
+    lowest = torch.full((int(cell_of.max()) + 1,), float("inf"), dtype=points.dtype)
+    lowest = lowest.scatter_reduce(0, cell_of, points[:, 2], reduce="amin")
+    return points[:, 2] < lowest[cell_of] + height
 
 
 class HeightFeature:

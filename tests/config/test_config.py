@@ -197,6 +197,8 @@ def test_bad_yaml_is_one_line_naming_the_file_and_line(tmp_path, text, problem):
     ("[" * 20000, r"override '\[\[\[.*\.\.\. \(20002 characters\) is not of the form key=value"),
     ("description=" + "[" * 20000 + "]" * 20000, r"nested more than 32 levels deep"),
     ("data.num_points=10000000000", r"num_points must be <= 4,194,304"),
+    ("data.ground_share=1.5", r"ground_share must be a fraction in \[0, 1\] or null, got 1.5"),
+    ("data.ground_share=true", r"'data.ground_share' must be float or null, got True"),
 ])
 def test_hostile_overrides_are_one_short_error(override, problem):
     with pytest.raises(ConfigError, match=problem) as err:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from eon.data.transforms import ground_points
 from eon.data import (
     Compose,
     HeightFeature,
@@ -154,3 +155,41 @@ def test_transforms_reject_empty_clouds():
         ResamplePoints(0)
     with pytest.raises(ValueError, match="low"):
         RandomScale(1.2, 0.8)
+
+
+def _street(num_ground=12000, num_object=600, seed=0):
+    """A flat road at z = -1.7 (gently sloped, a 2 cm step every cell) and one standing object
+    of points 0.3-1.8 m above it: points [P,3], object mask [P]."""
+    g = torch.Generator().manual_seed(seed)
+    road = torch.rand(num_ground, 2, generator=g) * 40 - 20
+    road_z = -1.7 + 0.01 * road[:, 0]
+    body = torch.rand(num_object, 3, generator=g) * torch.tensor([0.6, 0.8, 1.5]) + torch.tensor([5.0, 3.0, 0.3])
+    body_z = body[:, 2] - 1.7 + 0.01 * body[:, 0]
+    points = torch.cat([torch.cat([road, road_z[:, None]], 1), torch.cat([body[:, :2], body_z[:, None]], 1)])
+    return points, torch.arange(len(points)) >= num_ground
+
+
+def test_ground_points_are_the_road_and_turn_with_the_scene():
+    points, on_object = _street()
+    ground = ground_points(points)
+    assert ground[~on_object].all() and not ground[on_object].any()
+    for k in range(1, 4):  # a quarter turn maps the grid of cells onto itself
+        assert torch.equal(ground_points(rotate_points_yaw(points, torch.tensor(k * math.pi / 2))), ground)
+
+
+def test_ground_share_caps_the_road_and_keeps_the_objects():
+    points, on_object = _street()
+    scene = make_scene(points, torch.arange(len(points), dtype=torch.float32)[:, None])  # feature: which point
+    out = ResamplePoints(4096, seed=0, ground_share=0.25)(scene)
+    picked = out["point_features"][:, 0].long()
+    assert len(picked.unique()) == 4096  # no repeats
+    assert on_object[picked].sum() == 600  # too few off the ground for their 3072: all taken, the road tops up
+    many, _ = _street(num_ground=12000, num_object=0)
+    body = torch.rand(5000, 3, generator=torch.Generator().manual_seed(1)) + torch.tensor([5.0, 3.0, -1.2])
+    scene = make_scene(torch.cat([many, body]), torch.arange(17000, dtype=torch.float32)[:, None])
+    picked = ResamplePoints(4096, seed=0, ground_share=0.25)(scene)["point_features"][:, 0].long()
+    assert (picked < 12000).sum() == 1024  # the road's share exactly
+    uniform = ResamplePoints(4096, seed=0)(scene)["point_features"][:, 0].long()
+    assert (uniform < 12000).sum() > 2500  # a uniform draw is mostly road
+    with pytest.raises(ValueError, match="ground_share"):
+        ResamplePoints(4096, ground_share=1.5)
