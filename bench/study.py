@@ -35,6 +35,8 @@ sys.path.insert(0, str(REPO))
 
 import bench.study_runs as study_runs  # noqa: E402
 from bench.performance import BLOCK_START  # noqa: E402
+from bench.claims import Claims  # noqa: E402
+from bench.turned_objects import write_section  # noqa: E402
 from bench.study_runs import NotRun, extend, run  # noqa: E402
 from eon.experiment import load_experiment  # noqa: E402
 from eon.pipeline import load_detector  # noqa: E402
@@ -64,6 +66,7 @@ PAPER_OBJAUG = {"VoteNet": (49.7, 50.4), "EON-VoteNet": (53.6, 56.7)}  # mAP@0.2
 SHIPPED_EPOCHS = load_experiment("procedural_votenet").train.epochs
 EXTEND_EPOCHS = round(SHIPPED_EPOCHS * 4 / 3)  # VoteNet's continuation past the budget (--extend-epochs)
 
+CLAIMS_START, CLAIMS_END = "<!-- claims: bench/study.py -->", "<!-- /claims -->"
 SECTIONS = ("main", "ion", "suspension", "bins", "objaug", "oracles", "nocs", "liu")
 
 
@@ -142,7 +145,7 @@ def per_class_table(runs: dict) -> str:
 LIU_CONFIGS = (("Liu et al.", "procedural_group_free"), ("EON-Liu et al.", "procedural_eon_group_free"))
 
 
-def section_liu(args, out) -> str:
+def section_liu(args, out, claims=None) -> str:
     """Liu et al. (Group-Free-3D) vs EON-Liu et al., with VoteNet and EON-VoteNet trained on the
     same budget beside them (same rooms, epochs, batch and seeds; PointNet++ backbone, 128
     queries, 2 decoder layers)."""
@@ -161,6 +164,8 @@ def section_liu(args, out) -> str:
              for m in runs]
     lines += [table(["Method", "mAP@0.25", "mAP@0.5"], rows), ""]
     lines += [main_verdict(runs, len(seeds), "EON-Liu et al.", "Liu et al."), ""]
+    if claims is not None:
+        claims.main(runs, "EON-Liu et al.", "Liu et al.", keys=("liu",))
     seconds = ", ".join(f"{m} {runs[m][0]['_meta']['train_seconds']:.0f} s" for m in runs)
     lines.append(f"Budget per run: {runs['EON-Liu et al.'][0]['_meta']['steps']} steps (batch 8); time in training "
                  f"steps (from the training log, seed {seeds[0]}): {seconds}.")
@@ -283,8 +288,9 @@ def section_contract(args, out) -> str:
     return table(header, rows)
 
 
-def section_pairs(title: str, note: str, pairs, args, out, paper=None) -> str:
-    """A table of mAP@0.25/0.5 (val and unusual) for (label, config) pairs, seed = first seed."""
+def section_pairs(title: str, note: str, pairs, args, out, paper=None, found=None) -> str:
+    """A table of mAP@0.25/0.5 (val and unusual) for (label, config) pairs, seed = first seed;
+    each finished run's results also go into ``found`` (label -> results) for the summary."""
     seed = args.seeds[0]
     rows = []
     missing = []
@@ -295,6 +301,8 @@ def section_pairs(title: str, note: str, pairs, args, out, paper=None) -> str:
             missing.append(label)
             rows.append([label, "not run yet", "", "", "", "", ""])
             continue
+        if found is not None:
+            found[label] = r
         paper_cells = [f"{paper[label][0]:.1f}", f"{paper[label][1]:.1f}"] if paper and label in paper else ["", ""]
         rows.append([label, pct(r["val"]["mAP@0.25"]), pct(r["val"]["mAP@0.5"]), pct(r["unusual"]["mAP@0.25"]),
                      pct(r["unusual"]["mAP@0.5"]), *paper_cells])
@@ -321,6 +329,8 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=REPO / "runs" / "study")
     parser.add_argument("--results", type=Path, default=REPO / "docs" / "results.md")
     parser.add_argument("--outdoor-epochs", type=int, default=0, help="also run the outdoor comparison (bench/study_outdoor.py) for this many epochs")
+    parser.add_argument("--readme", type=Path, default=REPO / "README.md",
+                        help="also put the summary table into this file, between its claims markers")
     parser.add_argument("--report-only", action="store_true", help="write the tables from finished runs only")
     args = parser.parse_args(argv)
     args.epochs = args.epochs or SHIPPED_EPOCHS
@@ -333,47 +343,62 @@ def main(argv=None) -> int:
         except NotRun as missing:
             parts.append(f"## {title}\n\nNot run yet (missing: {missing}); run `python bench/study.py --sections ...` to train it.\n")
 
+    claims, found = Claims(), {}
+
+    def main_section():
+        text, runs = section_main(args, args.out)
+        claims.main(runs)
+        return text
+
     if "main" in args.sections:
-        add("EON-VoteNet vs VoteNet (paper Table 1)", lambda: section_main(args, args.out)[0])
+        add("EON-VoteNet vs VoteNet (paper Table 1)", main_section)
     if "ion" in args.sections:
         add("Suspension vs invariant pooling: ION (supplement)", lambda: section_pairs("Suspension vs invariant pooling: ION (supplement)", "Same equivariant seeds; ION max-pools them instead of suspending.",
                                    [("ION-VoteNet", "procedural_ion_votenet"), ("EON-VoteNet", "procedural_eon_votenet")], args, args.out,
-                                   {"ION-VoteNet": (51.5, float("nan")), "EON-VoteNet": PAPER_MAP["EON-VoteNet"]}))
+                                   {"ION-VoteNet": (51.5, float("nan")), "EON-VoteNet": PAPER_MAP["EON-VoteNet"]}, found=found))
     if "suspension" in args.sections:
         add("Where to suspend (paper Table 4)", lambda: section_pairs("Where to suspend (paper Table 4)", "PreEON suspends one backbone layer earlier; FullEON keeps equivariance through aggregation.",
                                    [("PreEON-VoteNet", "procedural_pre_eon_votenet"), ("FullEON-VoteNet", "procedural_full_eon_votenet"),
-                                    ("EON-VoteNet", "procedural_eon_votenet")], args, args.out, PAPER_MAP))
+                                    ("EON-VoteNet", "procedural_eon_votenet")], args, args.out, PAPER_MAP, found=found))
     if "bins" in args.sections:
         add("Number of orientation bins N (supplement figure)", lambda: section_pairs("Number of orientation bins N (supplement figure)", "N = 1 is VoteNet's function plus a foreground head; the paper reports a peak at N = 4.",
                                    [(f"EON-VoteNet N={n}", f"procedural_eon_votenet_n{n}" if n != 4 else "procedural_eon_votenet") for n in (1, 2, 4, 6, 8)],
-                                   args, args.out))
+                                   args, args.out, found=found))
     if "objaug" in args.sections:
         add("Object-rotation augmentation (supplement)", lambda: section_pairs("Object-rotation augmentation (supplement)", "ObjAug turns each training object by up to 30 degrees about its own axis. Paper columns: with / without ObjAug (mAP@0.25).",
                                    [("VoteNet + ObjAug", "procedural_votenet_objaug"), ("VoteNet", "procedural_votenet"),
                                     ("EON-VoteNet + ObjAug", "procedural_eon_votenet_objaug"), ("EON-VoteNet", "procedural_eon_votenet")],
                                    args, args.out, {"VoteNet + ObjAug": (PAPER_OBJAUG["VoteNet"][0], float("nan")),
                                                     "EON-VoteNet + ObjAug": (PAPER_OBJAUG["EON-VoteNet"][0], float("nan")),
-                                                    "VoteNet": PAPER_MAP["VoteNet"], "EON-VoteNet": PAPER_MAP["EON-VoteNet"]}))
+                                                    "VoteNet": PAPER_MAP["VoteNet"], "EON-VoteNet": PAPER_MAP["EON-VoteNet"]}, found=found))
     if "oracles" in args.sections:
         add("Oracles (paper Table 5)", lambda: section_pairs("Oracles (paper Table 5)", "Ground-truth orientation bins and/or foreground segmentation at training and test.",
                                    [("Oracle (ori.)", "procedural_eon_votenet_oracle_orientation"), ("Oracle (seg.)", "procedural_eon_votenet_oracle_segmentation"),
                                     ("Oracle (ori. and seg.)", "procedural_eon_votenet_oracle_both"), ("EON-VoteNet", "procedural_eon_votenet")],
-                                   args, args.out, PAPER_MAP))
+                                   args, args.out, PAPER_MAP, found=found))
     if "nocs" in args.sections:
         add("Category-level pose: VoteNet+NOCS (supplement)", lambda: section_pairs("Category-level pose: VoteNet+NOCS (supplement)", "A NOCS head whose Procrustes pose replaces the heading.",
-                                   [("VoteNet+NOCS", "procedural_votenet_nocs"), ("VoteNet", "procedural_votenet")], args, args.out, PAPER_MAP))
+                                   [("VoteNet+NOCS", "procedural_votenet_nocs"), ("VoteNet", "procedural_votenet")], args, args.out, PAPER_MAP, found=found))
     if "liu" in args.sections:
-        add("Liu et al. vs EON-Liu et al. (paper Table 1)", lambda: section_liu(args, args.out))
+        add("Liu et al. vs EON-Liu et al. (paper Table 1)", lambda: section_liu(args, args.out, claims))
     if args.outdoor_epochs:
         from bench.study_outdoor import outdoor_section
 
         add("Outdoor: PointRCNN vs EON-PointRCNN (procedural streets)",
             lambda: outdoor_section(args.out / "outdoor", args.outdoor_epochs, args.seeds[:1]))
-    text = "\n".join(parts).replace("nan", "")
-    args.results.parent.mkdir(parents=True, exist_ok=True)
     # the speed section (bench/performance.py --results) and the notes after it belong to the
     # benchmarks: keep them as they are, after the study's sections
     previous = args.results.read_text() if args.results.exists() else ""
+    claims.pairs(found)
+    claims.single_view(args.out, args.seeds[0])
+    claims.turned_objects(args.out)
+    claims.cost(previous[previous.index(BLOCK_START):] if BLOCK_START in previous else "")
+    summary = claims.table()
+    parts.insert(1, f"## Summary: every claim of the paper\n\n{summary}\n")
+    if args.readme and args.readme.is_file() and CLAIMS_START in args.readme.read_text():
+        write_section(args.readme, summary, CLAIMS_START, CLAIMS_END)
+    text = "\n".join(parts).replace("nan", "")
+    args.results.parent.mkdir(parents=True, exist_ok=True)
     if BLOCK_START in previous:
         text = text.rstrip("\n") + "\n\n" + previous[previous.index(BLOCK_START):]
     args.results.write_text(text)

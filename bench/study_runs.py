@@ -42,6 +42,12 @@ def run(config_name: str, seed: int, epochs: int, out: Path, overrides=()) -> di
     return with_logged_time(results, run_dir)
 
 
+def finished(config_name: str, seed: int, epochs: int, out: Path) -> dict | None:
+    """The evaluation of a finished run, or None (nothing is trained)."""
+    result_file = out / run_name(config_name, seed, epochs) / "study_eval.json"
+    return json.loads(result_file.read_text()) if result_file.is_file() else None
+
+
 def extend(config_name: str, seed: int, epochs: int, to_epochs: int, out: Path, overrides=()) -> dict:
     """Continue the finished run (``config_name``, ``seed``, ``epochs``) to ``to_epochs`` at the
     last LR of its schedule (its LR-decay epochs and BN step stay those of ``epochs``) and return

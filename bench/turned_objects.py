@@ -81,6 +81,19 @@ def table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def save_curves(results: dict, path: Path) -> None:
+    """The mean curves (over draws) as JSON beside the runs, for the study's summary of claims."""
+    import json
+
+    curves = {}
+    for method, draws in results.items():
+        angles = draws[0].angles_deg
+        curves[method] = {"angles_deg": list(angles),
+                          "iou": [sum(d.iou[i][0] for d in draws) / len(draws) for i in range(len(angles))],
+                          "rate": [sum(d.rate[i] for d in draws) / len(draws) for i in range(len(angles))]}
+    path.write_text(json.dumps(curves, indent=1))
+
+
 def plot(results: dict, png: Path) -> Path:
     """Matched IoU and detection rate against the angle, a line per model."""
     angles = next(iter(results.values()))[0].angles_deg
@@ -153,6 +166,7 @@ def main(argv=None) -> int:
              "swap) and yaw (modulo the object's symmetry) of the detection best overlapping the turned box.")
     print(about + "\n\n" + text)
     plot(results, args.png)
+    save_curves(results, args.runs / "turned_objects.json")
     if args.results:
         command = (f"python bench/turned_objects.py --runs {args.runs} --seed {args.seed} --rooms {args.rooms} "
                    f"--draws {args.draws} --results {args.results}")
