@@ -306,7 +306,8 @@ def _statistics(ov, ig_gt, ig_det, scores, gt_alpha, det_alpha, dc_hit, threshol
 def format_kitti_table(
     results_by_method: Mapping[str, Mapping], metric: str = "3d", ap: str = "AP11", classes: Sequence[str] = KITTI_CLASSES
 ) -> str:
-    """The paper's Table 3 layout: rows = methods, columns = class x (Easy, Moderate, Hard), in percent.
+    """The paper's Table 3 layout: rows = methods, columns = class x (Easy, Moderate, Hard), in percent,
+    then a row of the valid ground-truth objects per column (of the first method's evaluation).
     A cell without a number says why: "no gt" (no valid ground truth of the class at that
     difficulty) or "n/a" (AOS not evaluated: some detection has alpha = -10); a footnote explains."""
     overlap = LOOSE_OVERLAP if metric.endswith("_loose") else MIN_OVERLAP
@@ -320,6 +321,9 @@ def format_kitti_table(
                 v = r[c][metric][ap][d]
                 cells.append(f"{v:.2f}" if v is not None else "no gt" if r[c]["num_gt"][d] == 0 else "n/a")
         rows.append(cells)
+    if results_by_method:
+        first = next(iter(results_by_method.values()))
+        rows.append(["gt objects", *(str(first[c]["num_gt"][d]) for c in classes for d in DIFFICULTIES)])
     if any("no gt" in r for r in rows):
         notes.append("no gt: the class has no valid ground truth at that difficulty (AP undefined).")
     if any("n/a" in r for r in rows):

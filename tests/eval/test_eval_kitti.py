@@ -308,6 +308,8 @@ def test_table_layout():
     assert table[3].split()[4:6] == ["no", "gt"]  # Pedestrian has no ground truth: said, not a dash
     assert any(line.startswith("no gt: the class has no valid ground truth") for line in table)
     assert table[4].split()[0] == "EON-PointRCNN"
+    counts = r["Car"]["num_gt"]
+    assert table[5].split() == ["gt", "objects", *(str(counts[d]) for d in ("easy", "moderate", "hard")), *["0"] * 6]
 
 
 REAL = Path(os.environ.get("EON_REAL_DATA", Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real")) / "kitti"
