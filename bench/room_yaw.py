@@ -18,6 +18,7 @@ config, `bench.study_runs.run`). Writes the table, a PNG of mAP@0.25 against the
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import statistics
 import sys
@@ -55,17 +56,27 @@ class TurnedRooms:
 
 
 def measure(runs: Path, seed: int, models) -> dict:
-    """{method: [(mAP@0.25, mAP@0.5) per angle]}."""
+    """{method: [(mAP@0.25, mAP@0.5) per angle]}. Each model's curve is kept in
+    ``<runs>/room_yaw.json`` with its checkpoint's size and time, and reused while they match."""
     from eon.pipeline import eval_datasets, evaluate
 
+    cache_file = runs / "room_yaw.json"
+    cache = json.loads(cache_file.read_text()) if cache_file.is_file() else {}
     results = {}
     for method, config, detector in trained_models(runs, seed, models):
+        checkpoint = runs / f"{config.name}_s{seed}" / "checkpoints" / "last.pt"
+        stamp = [checkpoint.stat().st_size, checkpoint.stat().st_mtime, list(ANGLES_DEG)]
+        if cache.get(config.name, {}).get("stamp") == stamp:
+            results[method] = [tuple(v) for v in cache[config.name]["curve"]]
+            continue
         rooms = eval_datasets(config)["val"]
         results[method] = []
         for degrees in ANGLES_DEG:
             r = evaluate(detector, TurnedRooms(rooms, degrees), config)
             results[method].append((r["mAP@0.25"], r["mAP@0.5"]))
             print(f"{method} {degrees:g} deg: {100 * r['mAP@0.25']:.1f} / {100 * r['mAP@0.5']:.1f}", file=sys.stderr)
+        cache[config.name] = {"stamp": stamp, "curve": results[method]}
+        cache_file.write_text(json.dumps(cache, indent=1))
     return results
 
 
