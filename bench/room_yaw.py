@@ -102,6 +102,27 @@ def summary(results: dict) -> str:
     return "\n".join(lines)
 
 
+NOISE = 3.0  # points of mAP@0.25: twice the main comparison's seed std (about 1.5)
+
+
+def verdicts(results: dict) -> str:
+    """Per model: robust to any yaw (its worst yaw within `NOISE` of its aligned rooms) and, against
+    the model trained as the main comparison trains it, whether aligned rooms lost accuracy."""
+    lines = []
+    for method, values in results.items():
+        at = [100 * v[0] for v in values]
+        robust = min(at) >= at[0] - NOISE
+        line = (f"- {method}: {'robust' if robust else 'not robust'} to the room's yaw (worst {min(at):.1f} against "
+                f"{at[0]:.1f} aligned)")
+        base = "EON-VoteNet" if method.startswith("EON") else "VoteNet"
+        if method != base and base in results:
+            loss = 100 * results[base][0][0] - at[0]
+            line += (f"; aligned rooms {'keep their accuracy' if loss < NOISE else 'lose accuracy'} "
+                     f"({at[0]:.1f} against {base}'s {100 * results[base][0][0]:.1f})")
+        lines.append(line + ".")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     known = dict(MODELS + REMEDIES)
     by_config = {config: method for method, config in known.items()}
@@ -114,7 +135,7 @@ def main(argv=None) -> int:
     parser.add_argument("--results", type=Path, help="write the section into this file (docs/results.md)")
     args = parser.parse_args(argv)
     results = measure(args.runs, args.seed, [(by_config[c], c) for c in args.models])
-    text = summary(results) + "\n\n" + table(results)
+    text = summary(results) + "\n\n" + verdicts(results) + "\n\n" + table(results)
     print(text)
     plot_lines(args.png, ANGLES_DEG, [("val mAP@0.25 vs the room's yaw (deg)",
                                         {m: [v[0] for v in values] for m, values in results.items()})], COLORS)
