@@ -5,6 +5,11 @@ data:
   num_points: 4096
   max_objects: 32
   procedural: {num_train_scenes: 240, num_val_scenes: 40, cache: true}
+  # rooms aligned to the axes up to 5 degrees, as ScanNet scans are. For scans of unknown
+  # orientation train with rotate_degrees: 45 (procedural_eon_votenet_yaw45: one cell of C_4, the
+  # quarter turns are exact): docs/results.md "mAP against the room's yaw" (bench/room_yaw.py)
+  # measured val mAP@0.25 80.3 averaged over the room's yaw against 66.7 with this setting, 73.6
+  # at the worst yaw against 41.4, for 4.0 points less on aligned rooms (83.5 against 87.5)
   augment: {flip: true, flip_y: true, rotate_degrees: 5.0}
   eval_splits: [val, unusual]
 model:

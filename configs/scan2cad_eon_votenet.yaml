@@ -5,7 +5,10 @@ data:
   root: data/scannet_scan2cad   # written by `eon prepare scannet`
   num_points: 40000
   max_objects: 64
-  augment: {flip: true, flip_y: true, rotate_degrees: 5.0}  # VoteNet's ScanNet augmentation
+  # VoteNet's ScanNet augmentation (scans aligned to the axes); for scans of unknown orientation
+  # use rotate_degrees: 45 (one cell of C_4): measured on procedural rooms in docs/results.md
+  # "mAP against the room's yaw", see configs/procedural_eon_votenet.yaml
+  augment: {flip: true, flip_y: true, rotate_degrees: 5.0}
   eval_splits: [val]
 model:
   detector: eon_votenet
