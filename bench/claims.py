@@ -33,7 +33,7 @@ CLAIMS = (
 WHY_NOT = {  # why a claim has no verdict yet, when its runs are missing
     "outdoor": "not measured: both outdoor detectors must first learn pedestrians and cyclists (issue 31)",
     "cost": "not measured: run `make bench` (writes the speed block this reads)",
-    "figure1": "its curves are not in the study folder yet: `python bench/turned_objects.py --runs <study folder>` "
+    "figure1": "not measured here: its curves are not in the study folder yet: `python bench/turned_objects.py --runs <study folder>` "
                "saves them (docs/results.md's section on it was written before it did)",
 }
 SPREAD_FALLBACK = 1.5  # points: the main comparison's seed std when it has fewer than 2 seeds
