@@ -9,7 +9,8 @@ data:
   # orientation train with rotate_degrees: 45 (procedural_eon_votenet_yaw45: one cell of C_4, the
   # quarter turns are exact): docs/results.md "mAP against the room's yaw" (bench/room_yaw.py)
   # measured val mAP@0.25 80.3 averaged over the room's yaw against 66.7 with this setting, 73.6
-  # at the worst yaw against 41.4, for 4.0 points less on aligned rooms (83.5 against 87.5)
+  # at the worst yaw against 41.4, for 4.0 points less on aligned rooms (83.5 against 87.5);
+  # or N = 8 bins (procedural_eon_votenet_n8, twice the step): 81.2 averaged, 74.6 worst, 85.0 aligned
   augment: {flip: true, flip_y: true, rotate_degrees: 5.0}
   eval_splits: [val, unusual]
 model:
