@@ -125,15 +125,14 @@ class Claims:
                         verdicts.pop() if len(verdicts) == 1 else "mixed: " + ", ".join(f"{g:+.1f}" for g in gains))
 
     def single_view(self, out: Path, seed: int) -> None:
-        from bench.single_view import ROWS
+        from bench.single_view import ROWS, smaller_but_consistent
 
         results = {(m, v): finished(c, seed, _epochs(c), out) for m, v, c in ROWS}
         if any(r is None for r in results.values()):
             return
         full = _map(results["EON-VoteNet", "full"]) - _map(results["VoteNet", "full"])
         single = _map(results["EON-VoteNet", "single"]) - _map(results["VoteNet", "single"])
-        verdict = ("holds" if 0 < single < full else "does not hold" if single <= 0 else
-                   "consistent, not smaller")
+        verdict = smaller_but_consistent(full, single)
         if abs(single) < 2 * self.spread:
             verdict += " (the single-view gap within seed noise)"
         self.record("single", f"{single:+.1f} (vs {full:+.1f} full scans, seed {seed})", verdict)

@@ -63,19 +63,21 @@ def measure(runs: Path, seed: int, models) -> dict:
     cache_file = runs / "room_yaw.json"
     cache = json.loads(cache_file.read_text()) if cache_file.is_file() else {}
     results = {}
-    for method, config, detector in trained_models(runs, seed, models):
-        checkpoint = runs / f"{config.name}_s{seed}" / "checkpoints" / "last.pt"
-        stamp = [checkpoint.stat().st_size, checkpoint.stat().st_mtime, list(ANGLES_DEG)]
-        if cache.get(config.name, {}).get("stamp") == stamp:
-            results[method] = [tuple(v) for v in cache[config.name]["curve"]]
+    for method, name in models:
+        checkpoint = runs / f"{name}_s{seed}" / "checkpoints" / "last.pt"
+        stamp = [checkpoint.stat().st_size, checkpoint.stat().st_mtime, list(ANGLES_DEG)] if checkpoint.is_file() else None
+        if stamp is not None and cache.get(name, {}).get("stamp") == stamp:
+            results[method] = [tuple(v) for v in cache[name]["curve"]]
             continue
+        _, config, detector = next(trained_models(runs, seed, [(method, name)]))  # loads it (or names the missing run)
         rooms = eval_datasets(config)["val"]
         results[method] = []
         for degrees in ANGLES_DEG:
             r = evaluate(detector, TurnedRooms(rooms, degrees), config)
             results[method].append((r["mAP@0.25"], r["mAP@0.5"]))
             print(f"{method} {degrees:g} deg: {100 * r['mAP@0.25']:.1f} / {100 * r['mAP@0.5']:.1f}", file=sys.stderr)
-        cache[config.name] = {"stamp": stamp, "curve": results[method]}
+        cache[name] = {"stamp": [checkpoint.stat().st_size, checkpoint.stat().st_mtime, list(ANGLES_DEG)],
+                       "curve": results[method]}
         cache_file.write_text(json.dumps(cache, indent=1))
     return results
 

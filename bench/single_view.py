@@ -33,6 +33,13 @@ PAPER = {("VoteNet", "full"): 50.4, ("EON-VoteNet", "full"): 56.7,  # ScanNetV2 
 START, END = "<!-- single-view: bench/single_view.py -->", "<!-- /single-view -->"
 
 
+def smaller_but_consistent(full_gain: float, single_gain: float) -> str:
+    """The paper's claim read off EON-VoteNet's gains (points) on full scans and single views."""
+    if single_gain <= 0:
+        return "does not hold"
+    return "holds" if single_gain < full_gain else "half holds (EON's gain is consistent but not smaller on single views)"
+
+
 def measure(runs: Path, seeds) -> dict:
     """{(method, view): [evaluation per seed]}."""
     return {(method, view): [run(config, seed, load_experiment(config).train.epochs, runs) for seed in seeds]
@@ -59,8 +66,7 @@ def report(results: dict, seeds) -> str:
                      f"(seed by seed: full {', '.join(f'{g:+.1f}' for g in full_seeds)}; "
                      f"single {', '.join(f'{g:+.1f}' for g in single_seeds)}).")
     full, single = gain("full", "val")[0], gain("single", "val")[0]
-    verdict = ("holds" if 0 < single < full else "does not hold" if single <= 0 else
-               "half holds (EON's gain is consistent but not smaller on single views)")
+    verdict = smaller_but_consistent(full, single)
     lines.append(f"- Paper: single views make EON's gain smaller but consistent (+3.1 SUN RGB-D against +6.3 "
                  f"ScanNetV2): {verdict} here (val: {single:+.1f} against {full:+.1f}; "
                  f"{len(seeds)} seed{'s' if len(seeds) > 1 else ''}: differences of a point or two are within seed noise).")
