@@ -22,8 +22,12 @@ def test_verify_passes_for_the_shipped_eon_configs(config, capsys):
     assert main(["verify", config, "--turn-angles", "0", "45"]) == 0  # the default's 13 angles: minutes
     out = capsys.readouterr().out
     assert "PASS" in out and "objects turned in place" in out and "\n     45 " in out
-    assert main(["verify", config, "--turn-angles"]) == 0  # none: the scene-level contract only
-    assert "objects turned in place" not in capsys.readouterr().out
+
+
+def test_verify_without_turn_angles_checks_the_scene_level_contract_only(capsys):
+    assert main(["verify", "procedural_eon_votenet", "--turn-angles"]) == 0  # none: the scene-level contract only
+    out = capsys.readouterr().out
+    assert "PASS" in out and "objects turned in place" not in out
 
 
 @pytest.mark.parametrize("config", ["procedural_votenet", "procedural_group_free"])
