@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 from torch import Tensor
@@ -78,33 +80,44 @@ def _greedy_nms(boxes: Tensor, scores: Tensor, labels: Tensor | None, iou_thresh
 def _greedy_sorted(boxes: Tensor, iou_threshold: float, bev: bool, max_kept: int | None) -> Tensor:
     """Greedy pass over boxes [N,7] already in score order -> kept positions (long [K], ascending).
 
-    The IoU matrix is computed a block of rows at a time, against the boxes still alive after the
-    block's start only, and the pass stops at ``max_kept``: PointRCNN's 9000 clustered candidates
-    of which 100 are kept cost a few blocks, not the [N,N] matrix."""
+    Lazily, a block of candidates at a time: a block is first tested against the boxes kept so
+    far, then its survivors against each other; later boxes are never looked at before their
+    block. So the IoUs computed are about (kept) x (boxes scanned), and with ``max_kept`` the
+    scan stops at the box that fills it: PointRCNN's 1024 candidates of which 128 are kept at a
+    BEV IoU of 0.8 cost the first ~150 boxes, not rows x all 1024. The rule (and so the result)
+    is the full greedy pass's."""
     iou_fn = box_iou_bev if bev else box_iou_3d
-    alive = np.ones(len(boxes), dtype=bool)
     kept: list[int] = []
     start = 0
     while start < len(boxes):
-        # a block no taller than the boxes still to keep: with max_kept=64 of 256 candidates the
-        # first block is 64 rows, not 256 (the result does not depend on the block size)
-        block = _BLOCK if max_kept is None else min(_BLOCK, max(8, max_kept - len(kept)))
-        rows = start + np.flatnonzero(alive[start : start + block])
+        # with max_kept, about as many boxes as should fill it at the survival rate so far (the
+        # first block of 128 to keep is 128 boxes, not 256; under heavy suppression blocks grow
+        # instead of shrinking to a few boxes a call). The result does not depend on the block size.
+        block = _BLOCK
+        if max_kept is not None:
+            survival = len(kept) / start if start else 1.0
+            block = min(_BLOCK, max(16, math.ceil((max_kept - len(kept)) / max(survival, 1.0 / _BLOCK))))
+        rows = np.arange(start, min(start + block, len(boxes)))
         start += block
+        if kept:  # suppressed by a box kept in an earlier block
+            earlier = boxes[torch.as_tensor(kept, device=boxes.device)]
+            hit = (iou_fn(earlier, boxes[torch.as_tensor(rows, device=boxes.device)]) > iou_threshold).cpu().numpy()
+            rows = rows[~hit.any(axis=0)]
         if len(rows) == 0:
             continue
-        cols = rows[0] + np.flatnonzero(alive[rows[0]:])
+        candidates = boxes[torch.as_tensor(rows, device=boxes.device)]
         # the greedy pass is inherently sequential; numpy keeps it cheap on any device
-        overlaps = (iou_fn(boxes[torch.as_tensor(rows, device=boxes.device)],
-                           boxes[torch.as_tensor(cols, device=boxes.device)]) > iou_threshold).cpu().numpy()
-        for row, overlap in zip(rows, overlaps):
-            if not alive[row]:
+        overlaps = (iou_fn(candidates, candidates) > iou_threshold).cpu().numpy()
+        alive = np.ones(len(rows), dtype=bool)
+        for i, row in enumerate(rows):
+            if not alive[i]:
                 continue
             kept.append(int(row))
             if max_kept is not None and len(kept) == max_kept:
-                return torch.as_tensor(kept, dtype=torch.long, device=boxes.device)
-            hit = cols[overlap]
-            alive[hit[hit > row]] = False
+                break
+            alive[i + 1:] &= ~overlaps[i, i + 1:]
+        if max_kept is not None and len(kept) == max_kept:
+            break
     return torch.as_tensor(kept, dtype=torch.long, device=boxes.device)
 
 
