@@ -313,6 +313,23 @@ def section_pairs(title: str, note: str, pairs, args, out, paper=None, found=Non
     return f"## {title}\n\n{note} Seed {seed}.\n\n{table(header, rows)}\n"
 
 
+def section_bins(args, found: dict, spread: float) -> str:
+    """The bins table (N in 1, 2, 4, 6, 8, and VoteNet), and N = 1 against VoteNet-KPConv (the same
+    function up to the foreground head: equal within twice the seed std ``spread``, or not)."""
+    title = "Number of orientation bins N (supplement figure)"
+    text = section_pairs(title, "N = 1 is VoteNet's function plus a foreground head; the paper reports a peak at N = 4.",
+                         [*((f"EON-VoteNet N={n}", f"procedural_eon_votenet_n{n}" if n != 4 else "procedural_eon_votenet")
+                            for n in (1, 2, 4, 6, 8)), ("VoteNet", "procedural_votenet")], args, args.out, found=found)
+    if "EON-VoteNet N=1" in found and "VoteNet" in found:
+        one, plain = (100 * found[k]["val"]["mAP@0.25"] for k in ("EON-VoteNet N=1", "VoteNet"))
+        gap = one - plain
+        same = (f"equal within seed noise (|gap| under 2x the seed std, {2 * spread:.1f})" if abs(gap) < 2 * spread
+                else f"not equal: the gap is over 2x the seed std ({2 * spread:.1f})")
+        text += (f"\nN = 1 against VoteNet-KPConv (the same backbone, no group): {one:.1f} vs {plain:.1f} val "
+                 f"mAP@0.25 ({gap:+.1f}): {same}.\n")
+    return text
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -361,9 +378,7 @@ def main(argv=None) -> int:
                                    [("PreEON-VoteNet", "procedural_pre_eon_votenet"), ("FullEON-VoteNet", "procedural_full_eon_votenet"),
                                     ("EON-VoteNet", "procedural_eon_votenet")], args, args.out, PAPER_MAP, found=found))
     if "bins" in args.sections:
-        add("Number of orientation bins N (supplement figure)", lambda: section_pairs("Number of orientation bins N (supplement figure)", "N = 1 is VoteNet's function plus a foreground head; the paper reports a peak at N = 4.",
-                                   [(f"EON-VoteNet N={n}", f"procedural_eon_votenet_n{n}" if n != 4 else "procedural_eon_votenet") for n in (1, 2, 4, 6, 8)],
-                                   args, args.out, found=found))
+        add("Number of orientation bins N (supplement figure)", lambda: section_bins(args, found, claims.spread))
     if "objaug" in args.sections:
         add("Object-rotation augmentation (supplement)", lambda: section_pairs("Object-rotation augmentation (supplement)", "ObjAug turns each training object by up to 30 degrees about its own axis. Paper columns: with / without ObjAug (mAP@0.25).",
                                    [("VoteNet + ObjAug", "procedural_votenet_objaug"), ("VoteNet", "procedural_votenet"),
