@@ -43,6 +43,21 @@ def _map(result, split="val", key="mAP@0.25") -> float:
     return 100 * result[split][key]
 
 
+def paired_gaps(runs: dict, eon: str, plain: str, split: str = "val", key: str = "mAP@0.25") -> list[float]:
+    """Seed by seed, ``eon``'s minus ``plain``'s ``key`` on ``split`` (points); ``runs``: {method:
+    [result per seed]}, the two runs of a seed side by side."""
+    return [_map(e, split, key) - _map(p, split, key) for e, p in zip(runs[eon], runs[plain])]
+
+
+def seed_verdict(per_seed: list[float]) -> str:
+    """A gap measured in several seeds: it holds when every seed agrees."""
+    if min(per_seed) > 0:
+        return "holds"
+    if max(per_seed) < 0:
+        return "does not hold"
+    return f"mixed ({sum(g > 0 for g in per_seed)} of {len(per_seed)} seeds)"
+
+
 def _gap_verdict(gap: float, spread: float) -> str:
     if abs(gap) < 2 * spread:
         return f"within seed noise (gap under 2x the seed std, {2 * spread:.1f})"
@@ -73,16 +88,12 @@ class Claims:
         if len(runs[eon]) > 1 and keys[0] == "table1":
             self.spread = statistics.stdev(_map(r) for r in runs[eon])
         for key, split in zip(keys, ("val", "unusual")):
-            per_seed = [_map(e, split) - _map(p, split) for e, p in zip(runs[eon], runs[plain])]
+            per_seed = paired_gaps(runs, eon, plain, split)
             mean = statistics.mean(per_seed)
             ours = (f"{statistics.mean(_map(r, split) for r in runs[eon]):.1f} vs "
                     f"{statistics.mean(_map(r, split) for r in runs[plain]):.1f} ({mean:+.1f}, {len(per_seed)} seed"
                     f"{'s' if len(per_seed) > 1 else ''}{', ' + split if split != 'val' else ''})")
-            if len(per_seed) > 1:
-                verdict = ("holds" if min(per_seed) > 0 else "does not hold" if max(per_seed) < 0
-                           else f"mixed ({sum(g > 0 for g in per_seed)} of {len(per_seed)} seeds)")
-            else:
-                verdict = _gap_verdict(mean, self.spread)
+            verdict = seed_verdict(per_seed) if len(per_seed) > 1 else _gap_verdict(mean, self.spread)
             self.record(key, ours, verdict)
 
     def pairs(self, found: dict) -> None:

@@ -35,7 +35,7 @@ sys.path.insert(0, str(REPO))
 
 import bench.study_runs as study_runs  # noqa: E402
 from bench.performance import BLOCK_START  # noqa: E402
-from bench.claims import Claims  # noqa: E402
+from bench.claims import Claims, paired_gaps, seed_verdict  # noqa: E402
 from bench.turned_objects import write_section  # noqa: E402
 from bench.study_runs import NotRun, extend, run  # noqa: E402
 from eon.experiment import load_experiment  # noqa: E402
@@ -179,6 +179,7 @@ def main_verdict(runs: dict, num_seeds: int, eon: str = "EON-VoteNet", plain: st
     def mean(method, split, key="mAP@0.25"):
         return 100 * statistics.mean(r[split][key] for r in runs[method])
 
+    seed_words = {"holds": "in every seed", "does not hold": "in no seed"}
     if num_seeds == 1:
         lines = ["Read off the tables above (one seed: differences of a few points are within seed noise):"]
     else:
@@ -190,9 +191,9 @@ def main_verdict(runs: dict, num_seeds: int, eon: str = "EON-VoteNet", plain: st
         holds = "holds" if min(gaps) > 0 else ("does not hold" if max(gaps) < 0 else "mixed")
         line = f"- {claim}: {holds} here, {eon} - {plain} = {gaps[0]:+.1f} mAP@0.25, {gaps[1]:+.1f} mAP@0.5."
         if num_seeds > 1:
-            per_seed = [100 * (e[split]["mAP@0.25"] - p[split]["mAP@0.25"]) for e, p in zip(runs[eon], runs[plain])]
-            agree = ("in every seed" if min(per_seed) > 0 else "in no seed" if max(per_seed) < 0
-                     else f"in {sum(g > 0 for g in per_seed)} of {len(per_seed)} seeds")
+            per_seed = paired_gaps(runs, eon, plain, split)
+            verdict = seed_verdict(per_seed)
+            agree = seed_words.get(verdict, f"in {sum(g > 0 for g in per_seed)} of {len(per_seed)} seeds")
             line += f" Seed by seed (mAP@0.25): {', '.join(f'{g:+.1f}' for g in per_seed)}: {eon} ahead {agree}."
         lines.append(line)
     drops = {m: mean(m, "val") - mean(m, "unusual") for m in (plain, eon)}
