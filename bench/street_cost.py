@@ -5,8 +5,8 @@
 Each detector's rows are timed interleaved in one child process (forward + loss + backward +
 Adam at the config's batch size, median of --runs after a warm-up; `bench.performance`'s
 group measurement), so the ratios between rows hold on a busy machine; absolute times do not.
-The rows are the settings the street configs were chosen from (issue 31): points per scene and
-the RoI counts. Prints a table.
+The rows are the settings the street configs were chosen from (issue 31): points per scene, the
+ground share and the RoI counts. Prints a table.
 """
 
 from __future__ import annotations
@@ -19,12 +19,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.performance import measure  # noqa: E402
 
-OLD_ROIS = ("model.num_candidates=256", "model.num_rois=32", "model.num_train_rois=64")
+# the settings shipped before (issue 31), as overrides of the current street configs
+SHIPPED_BEFORE = ("data.num_points=4096", "data.ground_share=null", "loss.segmentation_balance=none",
+                  "model.num_candidates=1024", "model.num_rois=100", "model.num_train_rois=128",
+                  "model.roi_sampling.roi_per_scene=32")
 SETTINGS = [
-    ("4096 points, 64 train RoIs of 256", ("data.num_points=4096", *OLD_ROIS)),
-    ("4096 points, shipped RoIs", ("data.num_points=4096",)),
-    ("8192 points, shipped RoIs", ("data.num_points=8192",)),
-    ("16384 points, shipped RoIs", ("data.num_points=16384",)),
+    ("4096 points uniform, 100/128 RoIs of 1024 (before)", SHIPPED_BEFORE),
+    ("8192 points, ground share 0.25, same RoIs", (*SHIPPED_BEFORE[2:], "data.num_points=8192", "data.ground_share=0.25")),
+    ("shipped: 8192 points, ground 0.25, 200/256 RoIs of all, 64 a scene", ()),
 ]
 
 
