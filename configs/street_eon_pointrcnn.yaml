@@ -34,7 +34,7 @@ model:
   # with fewer objects) and 256 in training, 64 sampled a scene.
   # Together with the class-balanced segmentation below, `eon train street_pointrcnn` (one seed,
   # val 3D AP40 moderate, Car / Pedestrian / Cyclist) at step 500: 18.3 / 6.5 / 0.0, at step
-  # 1000: 42.6 / 9.8 / 4.4, at step 1500: 80.7 / 25.8 / 12.8, against 14.6 / 0.0 / 0.0, 27.9 /
+  # 1000: 42.6 / 9.8 / 4.4, at step 1500: 80.7 / 25.8 / 12.8, at step 2000 (the end): 87.7 / 23.6 / 15.2, against 14.6 / 0.0 / 0.0, 27.9 /
   # 0.0 / 0.0 and 70.7 / 1.4 / 0.0 as shipped before (which ended at 69.2 / 2.2 / 0.0 at step
   # 2000), and 17.2 / 0.0 / 0.0 and 28.7 / 2.0 / 0.0 with the points alone (steps 500, 1000). Cost of a training step, `python bench/street_cost.py` (1 thread, quiet
   # 2-core machine, median of 3, interleaved with the settings shipped before): PointRCNN 1025 ms
