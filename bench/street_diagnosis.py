@@ -107,6 +107,18 @@ def stage_one_ap(detector, scenes, config) -> dict:
         refinement.forward = forward
 
 
+def format_table(table: dict, refined: dict, first: dict) -> str:
+    """`diagnose`'s table with the 3D AP40 (moderate) of `evaluate` (refined) and `stage_one_ap` (RoIs), markdown."""
+    lines = ["| class | " + " | ".join(COLUMNS) + " | 3D AP40 mod refined | 3D AP40 mod RoIs |",
+             "|---" * (len(COLUMNS) + 3) + "|"]
+    for name, row in table.items():
+        cells = [f"{row['objects']}", f"{row['points']:.0f}", f"{row['no points']:.0f}", f"{row['fg prob']:.2f}",
+                 *(f"{row[c]:.0f}" for c in COLUMNS[4:])]
+        cells += [f"{r[name]['3d']['AP40']['moderate']:.1f}" for r in (refined, first)]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("config")
@@ -123,13 +135,7 @@ def main(argv=None) -> int:
     refined, first = evaluate(detector, scenes, config), stage_one_ap(detector, scenes, config)
     print(f"{args.config} {' '.join(args.overrides)}: {args.checkpoint}, {args.scenes} validation streets; "
           f"shares in percent, t = {MIN_OVERLAP}")
-    print("| class | " + " | ".join(COLUMNS) + " | 3D AP40 mod refined | 3D AP40 mod RoIs |")
-    print("|---" * (len(COLUMNS) + 3) + "|")
-    for name, row in table.items():
-        cells = [f"{row['objects']}", f"{row['points']:.0f}", f"{row['no points']:.0f}", f"{row['fg prob']:.2f}",
-                 *(f"{row[c]:.0f}" for c in COLUMNS[4:])]
-        aps = [f"{r[name]['3d']['AP40']['moderate']:.1f}" for r in (refined, first)]
-        print(f"| {name} | " + " | ".join(cells + aps) + " |")
+    print(format_table(table, refined, first))
     return 0
 
 

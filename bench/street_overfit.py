@@ -21,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.street_diagnosis import COLUMNS, diagnose, stage_one_ap  # noqa: E402
+from bench.street_diagnosis import diagnose, format_table, stage_one_ap  # noqa: E402
 from eon.experiment import build_dataset, build_model, load_experiment  # noqa: E402
 from eon.pipeline import evaluate, make_collate  # noqa: E402
 from eon.train.trainer import SeededScenes, Trainer, seed_everything  # noqa: E402
@@ -40,14 +40,7 @@ def overfit_street_config(name: str, streets: int, steps: int, overrides=()):
 def report(step: int, seconds: float, detector, streets, config) -> str:
     table = diagnose(detector, streets, config)
     refined, first = evaluate(detector, streets, config), stage_one_ap(detector, streets, config)
-    lines = [f"step {step} ({seconds:.0f} s)", "| class | " + " | ".join(COLUMNS) + " | AP refined | AP RoIs |",
-             "|---" * (len(COLUMNS) + 3) + "|"]
-    for name, row in table.items():
-        cells = [f"{row['objects']}", f"{row['points']:.0f}", f"{row['no points']:.0f}", f"{row['fg prob']:.2f}",
-                 *(f"{row[c]:.0f}" for c in COLUMNS[4:])]
-        cells += [f"{r[name]['3d']['AP40']['moderate']:.1f}" for r in (refined, first)]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return f"step {step} ({seconds:.0f} s)\n" + format_table(table, refined, first)
 
 
 def main(argv=None) -> int:

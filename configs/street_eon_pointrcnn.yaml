@@ -4,8 +4,7 @@ data:
   dataset: procedural_street
   # Points (issue 31; `python bench/street_diagnosis.py` on 40 validation streets, the first
   # number at 4096 uniform points, as shipped before, the second at these settings): a pedestrian
-  # keeps a median of 4 -> 15 points (19 in the whole scan; 8 at 4096 with the ground share), a
-  # cyclist 8 -> 24, a car 11 -> 41; ground_share keeps at most a quarter of the points on the ground
+  # keeps a median of 4 -> 15 points, a cyclist 8 -> 24, a car 11 -> 41; ground_share keeps at most a quarter of the points on the ground
   # (within 0.2 m of the lowest point of its 2 m cell), which is most of a uniform draw.
   num_points: 8192
   ground_share: 0.25
